@@ -1,5 +1,6 @@
 """Encoders: SoundSpaces CNN architecture/counts/init, im2col == native conv, ViT, Capsule."""
 
+import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -155,9 +156,13 @@ def test_im2col_conv_matches_native_and_flax(k, s, cin, hw):
 
 @pytest.mark.parametrize("maker, shape", [(make_visual_cnn, (2, 128, 128, 4)),
                                           (make_audio_cnn, (2, 65, 26, 2))])
-def test_cnn_im2col_equals_native_values_grads_and_params(maker, shape):
-    native = maker(shape[1], shape[2], impl="native")
-    im2col = maker(shape[1], shape[2], impl="im2col")
+@pytest.mark.parametrize("layouts", [(False, None), (True, False), (False, True)],
+                         ids=["nhwc-native_vs_auto-im2col", "cnhw-native_vs_nhwc-im2col", "nhwc-native_vs_cnhw-im2col"])
+def test_cnn_im2col_equals_native_values_grads_and_params(maker, shape, layouts):
+    # Every conv implementation in either activation layout gives the same values and gradients
+    # (None: the default, channel-major for im2col).
+    native = dataclasses.replace(maker(shape[1], shape[2], impl="native"), channels_first=layouts[0])
+    im2col = dataclasses.replace(maker(shape[1], shape[2], impl="im2col"), channels_first=layouts[1])
     x = uniform(shape, seed=2)
     # Identical parameter trees (names, shapes, dtypes): the impl does not enter the params.
     assert jax.eval_shape(native.init, key(3), x) == jax.eval_shape(im2col.init, key(3), x)

@@ -186,6 +186,30 @@ def test_gru_matches_torch_equations(small_gru):
     np.testing.assert_allclose(h, href, rtol=1e-5, atol=1e-6)
 
 
+def test_gru_hand_written_backward_equals_autodiff_of_the_scan(small_gru):
+    # Gradients of every input and parameter (x, carry, w_ih, w_hh, b_ih, b_hh), with resets in
+    # the middle, at t=0 and twice in one env, against JAX differentiating the plain scan.
+    gru, params, x = small_gru
+    rng = np.random.default_rng(3)
+    done = np.zeros((7, 3), bool)
+    done[0, 2] = done[3, 0] = done[5, 0] = done[4, 1] = True
+    done = jnp.asarray(done)
+    h0 = jnp.asarray(rng.normal(size=(3, 16)), jnp.float32)
+    w_out, w_last = (jnp.asarray(rng.normal(size=s), jnp.float32) for s in ((7, 3, 16), (3, 16)))
+
+    def loss(module):
+        def f(p, h0, x):
+            h, ys = module.apply(p, h0, (x, done))
+            return jnp.sum(ys * w_out) + jnp.sum(h * w_last)
+        return jax.grad(f, argnums=(0, 1, 2))(params, h0, x)
+
+    assert gru.custom_vjp
+    got, want = loss(gru), loss(ScannedGRU(hidden_size=16, custom_vjp=False))
+    for g, w in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        assert float(jnp.abs(w).max()) > 0
+        np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-6)
+
+
 def test_gru_reset_equals_fresh_carry(small_gru):
     gru, params, x = small_gru
     carry = jnp.asarray(np.random.default_rng(2).normal(size=(3, 16)), jnp.float32)

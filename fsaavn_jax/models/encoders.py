@@ -90,6 +90,21 @@ def cnn_output_hw(height: int, width: int, kernels: Sequence[int], strides: Sequ
     return h, w
 
 
+def _patch_layout(kernel: jax.Array, stride: int, space_to_depth: bool):
+    """(kmat f32[k*k*C,F], kb): the kernel as the patch matrix's right factor, in the column order
+    the patches are built in; ``kb`` is the kernel size in stride x stride blocks when the patches
+    are built from space-to-depth blocks, else None (plain k*k strided slices, HWIO order)."""
+    k, k2, c, f = kernel.shape
+    assert k == k2, "square kernels only"
+    s = stride
+    if space_to_depth and s > 1 and k % s == 0:
+        kb = k // s
+        # Column order (a, b, i', j', c): row offset a*s+i', column offset b*s+j'.
+        kmat = kernel.reshape(kb, s, kb, s, c, f).transpose(0, 2, 1, 3, 4, 5)
+        return kmat.reshape(k * k * c, f), kb
+    return kernel.reshape(k * k * c, f), None
+
+
 def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int, space_to_depth: bool = True) -> jax.Array:
     """VALID conv as patches @ kernel. x f32[N,H,W,C], kernel f32[k,k,C,F] -> f32[N,Ho,Wo,F].
 
@@ -102,68 +117,95 @@ def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int, space_to_depth: bo
     the same patch matrix with its columns permuted, and the kernel is permuted to match. Same
     values and FLOPs, far fewer ops for XLA to compile.
     """
-    k, k2, c, f = kernel.shape
-    assert k == k2, "square kernels only"
+    k, _, c, f = kernel.shape
     n, h, w, _ = x.shape
     ho, wo = conv_output_dim(h, k, stride), conv_output_dim(w, k, stride)
     s = stride
-    if space_to_depth and s > 1 and k % s == 0:
-        kb = k // s  # kernel size in blocks
+    kmat, kb = _patch_layout(kernel, stride, space_to_depth)
+    if kb is not None:
         hb, wb = ho - 1 + kb, wo - 1 + kb  # blocks needed (covers exactly the rows/cols used)
         xb = x[:, : hb * s, : wb * s, :].reshape(n, hb, s, wb, s, c)
         xb = xb.transpose(0, 1, 3, 2, 4, 5).reshape(n, hb, wb, s * s * c)  # (i', j', c) inner
-        if kb == 1:
-            patches = xb
-        else:
-            patches = jnp.concatenate(
-                [xb[:, a : a + ho, b : b + wo, :] for a in range(kb) for b in range(kb)], axis=-1
-            )  # channel order (a, b, i', j', c) with row offset a*s+i', column offset b*s+j'
-        kmat = kernel.reshape(kb, s, kb, s, c, f).transpose(0, 2, 1, 3, 4, 5)
-        return patches @ kmat.reshape(k * k * c, f)
-    cols = [
-        lax.slice(
-            x,
-            (0, i, j, 0),
-            (n, i + s * (ho - 1) + 1, j + s * (wo - 1) + 1, c),
-            (1, s, s, 1),
-        )
-        for i in range(k)
-        for j in range(k)
-    ]
-    return jnp.concatenate(cols, axis=-1) @ kernel.reshape(k * k * c, f)
+        parts = [xb[:, a : a + ho, b : b + wo, :] for a in range(kb) for b in range(kb)]
+    else:
+        parts = [
+            lax.slice(x, (0, i, j, 0), (n, i + s * (ho - 1) + 1, j + s * (wo - 1) + 1, c), (1, s, s, 1))
+            for i in range(k)
+            for j in range(k)
+        ]
+    patches = parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=-1)
+    return patches @ kmat
 
 
-def native_conv(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
-    """VALID conv with ``lax.conv_general_dilated``. x f32[N,H,W,C] -> f32[N,Ho,Wo,F]."""
-    return lax.conv_general_dilated(
-        x, kernel, (stride, stride), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC")
-    )
+def im2col_conv_cnhw(x: jax.Array, kernel: jax.Array, stride: int, space_to_depth: bool = True) -> jax.Array:
+    """:func:`im2col_conv` on channel-major activations: x f32[C,N,H,W] -> f32[F,N,Ho,Wo].
+
+    The same patches and kernel matrix, built transposed: patches f32[k*k*C, N*Ho*Wo] with the
+    long axis contiguous, and y = kmat^T @ patches. Why: the weight gradient contracts over the
+    long N*Ho*Wo axis, and XLA's CPU matmul runs that contraction at 29 GFLOP/s when the long
+    axis is the rows of the (row-major) patch matrix but at 65 GFLOP/s when it is the columns
+    (measured on the 2-core development machine; docs/benchmarks.md). The 4x4/2 layer, the
+    visual CNN's most expensive, trains 1.4x faster this way.
+    """
+    k, _, c, f = kernel.shape
+    _, n, h, w = x.shape
+    ho, wo = conv_output_dim(h, k, stride), conv_output_dim(w, k, stride)
+    s = stride
+    kmat, kb = _patch_layout(kernel, stride, space_to_depth)
+    if kb is not None:
+        hb, wb = ho - 1 + kb, wo - 1 + kb
+        xb = x[:, :, : hb * s, : wb * s].reshape(c, n, hb, s, wb, s)
+        xb = xb.transpose(3, 5, 0, 1, 2, 4).reshape(s * s * c, n, hb, wb)  # rows (i', j', c)
+        parts = [xb[:, :, a : a + ho, b : b + wo] for a in range(kb) for b in range(kb)]
+    else:
+        parts = [
+            lax.slice(x, (0, 0, i, j), (c, n, i + s * (ho - 1) + 1, j + s * (wo - 1) + 1), (1, 1, s, s))
+            for i in range(k)
+            for j in range(k)
+        ]
+    patches = parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=0)
+    y = kmat.T @ patches.reshape(k * k * c, n * ho * wo)
+    return y.reshape(f, n, ho, wo)
+
+
+def native_conv(x: jax.Array, kernel: jax.Array, stride: int,
+                dimension_numbers=("NHWC", "HWIO", "NHWC")) -> jax.Array:
+    """VALID conv with ``lax.conv_general_dilated``. x f32[N,H,W,C] -> f32[N,Ho,Wo,F] (or the
+    layout ``dimension_numbers`` names)."""
+    return lax.conv_general_dilated(x, kernel, (stride, stride), "VALID", dimension_numbers=dimension_numbers)
 
 
 class Conv2D(nn.Module):
     """Square VALID conv with a choice of implementation; params ``kernel`` (HWIO) and ``bias``.
 
-    Input f32[..., H, W, C] (any leading batch dims) -> f32[..., Ho, Wo, features].
+    Input f32[..., H, W, C] (any leading batch dims) -> f32[..., Ho, Wo, features]; with
+    ``channels_first``, f32[C, N, H, W] -> f32[features, N, Ho, Wo] (same params).
     """
 
     features: int
     kernel_size: int
     stride: int = 1
     impl: str = "auto"
+    channels_first: bool = False
     kernel_init: Any = soundspaces_kaiming
     bias_init: Any = nn.initializers.zeros
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         k = self.kernel_size
-        kernel = self.param("kernel", self.kernel_init, (k, k, x.shape[-1], self.features))
+        cin = x.shape[0] if self.channels_first else x.shape[-1]
+        kernel = self.param("kernel", self.kernel_init, (k, k, cin, self.features))
         bias = self.param("bias", self.bias_init, (self.features,))
+        im2col = resolve_conv_impl(self.impl) == "im2col"
+        if self.channels_first:
+            if im2col:
+                y = im2col_conv_cnhw(x, kernel, self.stride)
+            else:
+                y = native_conv(x, kernel, self.stride, ("CNHW", "HWIO", "CNHW"))
+            return y + bias[:, None, None, None]
         lead = x.shape[:-3]
         x = x.reshape((-1,) + x.shape[-3:])
-        if resolve_conv_impl(self.impl) == "im2col":
-            y = im2col_conv(x, kernel, self.stride)
-        else:
-            y = native_conv(x, kernel, self.stride)
+        y = im2col_conv(x, kernel, self.stride) if im2col else native_conv(x, kernel, self.stride)
         y = y + bias
         return y.reshape(lead + y.shape[1:])
 
@@ -173,6 +215,11 @@ class CNNEncoder(nn.Module):
 
     ``kernels``/``strides`` come from :func:`visual_cnn_layers` or :func:`audio_cnn_layers`.
     Submodules: ``conv0``, ``conv1``, ``conv2``, ``linear``.
+
+    ``channels_first`` (default: when the convs are im2col, i.e. on the CPU) runs the conv stack
+    on channel-major activations f32[C,B,H,W] (see :func:`im2col_conv_cnhw` for why); the input
+    is transposed once, and PyTorch's channel-major Flatten then needs only a swap of the two
+    leading axes. Same params and values either way.
     """
 
     kernels: tuple[int, ...] = (8, 4, 3)
@@ -180,16 +227,24 @@ class CNNEncoder(nn.Module):
     channels: tuple[int, ...] = (32, 64, 64)
     out_features: int = 512
     impl: str = "auto"
+    channels_first: bool | None = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         n = len(self.channels)
+        cf = self.channels_first
+        cf = resolve_conv_impl(self.impl) == "im2col" if cf is None else cf
+        if cf:
+            x = jnp.moveaxis(x, -1, 0)  # f32[C,B,H,W]
         for i, (k, s, c) in enumerate(zip(self.kernels, self.strides, self.channels)):
-            x = Conv2D(c, k, s, impl=self.impl, name=f"conv{i}")(x)
+            x = Conv2D(c, k, s, impl=self.impl, channels_first=cf, name=f"conv{i}")(x)
             if i < n - 1:  # SoundSpaces: no ReLU after the last conv
                 x = nn.relu(x)
         # PyTorch Flatten of NCHW: channel-major order, for weight compatibility.
-        x = jnp.moveaxis(x, -1, -3).reshape(x.shape[:-3] + (-1,))
+        if cf:
+            x = jnp.swapaxes(x, 0, 1).reshape(x.shape[1], -1)
+        else:
+            x = jnp.moveaxis(x, -1, -3).reshape(x.shape[:-3] + (-1,))
         x = nn.Dense(
             self.out_features,
             kernel_init=soundspaces_kaiming,
