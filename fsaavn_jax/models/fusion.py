@@ -10,6 +10,8 @@ f32[B,Dv] or ``None`` (blind agent), and returns f32[B,out_dim(...)].
 * ``EM``: element-wise mean ``(audio + visual) / 2`` f32[B,512]; blind: ``audio``.
 * ``FSA``: feature self-attention, paper Eq. 1 (below); f32[B,1024]; blind f32[B,512].
 * ``FSATwoToken``: the alternative reading of Eq. 1 with two tokens; f32[B,1024].
+* ``FusionSwitch``: several of the above behind one *traced* index, so that a sweep over the fusion
+  (paper Table 1) trains all of them in one compiled program (``fsaavn_jax.sweep``).
 
 FSA, paper Eq. 1::
 
@@ -159,19 +161,62 @@ class FSATwoToken(nn.Module):
         return out.reshape(out.shape[:-2] + (-1,))
 
 
-def make_fusion(name: str, fsa_impl: str = "taylor") -> nn.Module:
-    """Fusion module by name: concat | emul | em | fsa | fsa2 (two-token FSA)."""
+def make_fusion(name: str, fsa_impl: str = "taylor", module_name: str | None = None) -> nn.Module:
+    """Fusion module by name: concat | emul | em | fsa | fsa2 (two-token FSA).
+
+    ``module_name``: the Flax name of the module (a submodule of ``FusionSwitch`` is named after
+    its fusion); None lets the parent name it.
+    """
     if name == "concat":
-        return Concat()
+        return Concat(name=module_name)
     if name == "emul":
-        return EMul()
+        return EMul(name=module_name)
     if name == "em":
-        return EM()
+        return EM(name=module_name)
     if name == "fsa":
-        return FSA(impl=fsa_impl)
+        return FSA(impl=fsa_impl, name=module_name)
     if name == "fsa2":
-        return FSATwoToken()
+        return FSATwoToken(name=module_name)
     raise ValueError(f"fusion must be one of {FUSIONS}, got {name!r}")
+
+
+class FusionSwitch(nn.Module):
+    """The fusions ``fusions`` behind one traced index: the parameter superset of a fusion sweep.
+
+    ``(audio f32[B,Da], visual f32[B,Dv] | None, index i32[]) -> f32[B,W]``, W = the widest of the
+    fusions' outputs (``switch_dim``): the output of fusion ``fusions[index]``, zero-padded on the
+    right to W. The index must lie in ``range(len(fusions))``.
+
+    Each fusion with parameters is a submodule named after it (params ``fsa/W1``, ``fsa/W2``,
+    ``fsa2/W1``, ...), so a standalone fusion's parameters embed one to one
+    (``models.policy.embed_in_switch``). The index is data, not a constant of the program, so
+    ``jax.vmap`` over it trains the variants of a sweep together.
+
+    Cost: every branch is computed and the index selects one (``lax.select_n``). A ``lax.switch``
+    would run one branch, but under ``vmap`` with a batched index, the case of a sweep, it becomes
+    the same select of all branches anyway. Concat, EMul and EM are element-wise and cost nothing
+    next to the encoders; FSA costs two N x N matrix products (N = 1024: 2.1M multiply-adds per
+    sample against about 15M for the paper network's two CNN encoders at 128x128) and FSA2 two
+    512 x 256 ones per token. The
+    GRU after the switch reads W inputs for every variant, so an EMul/EM variant pays for a
+    1024-wide GRU input where standalone it has 512 (the padding rows of its GRU weights are zero
+    and stay zero). The unselected branches get exactly zero gradients: the select sends them
+    zero cotangents.
+    """
+
+    fusions: tuple[str, ...]
+    fsa_impl: str = "taylor"
+
+    @nn.compact
+    def __call__(self, audio, visual=None, index=None):
+        if index is None:
+            raise ValueError("FusionSwitch needs the index of the fusion to use (an i32 scalar)")
+        outs = [make_fusion(f, self.fsa_impl, module_name=f)(audio, visual) for f in self.fusions]
+        width = max(o.shape[-1] for o in outs)
+        padded = [jnp.pad(o, [(0, 0)] * (o.ndim - 1) + [(0, width - o.shape[-1])]) for o in outs]
+        if len(padded) == 1:
+            return padded[0]
+        return jax.lax.select_n(jnp.asarray(index, jnp.int32), *padded)
 
 
 def fused_dim(name: str, audio_dim: int = 512, visual_dim: int | None = 512) -> int:
@@ -181,3 +226,8 @@ def fused_dim(name: str, audio_dim: int = 512, visual_dim: int | None = 512) -> 
     if name in ("concat", "fsa", "fsa2"):
         return audio_dim + visual_dim
     return audio_dim
+
+
+def switch_dim(fusions, audio_dim: int = 512, visual_dim: int | None = 512) -> int:
+    """Output width of a ``FusionSwitch`` over ``fusions``: the widest of their outputs."""
+    return max(fused_dim(f, audio_dim, visual_dim) for f in fusions)

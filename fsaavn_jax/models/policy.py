@@ -7,7 +7,10 @@ obs --> visual encoder (unless blind) --+
 Configuration (:class:`PolicyConfig`, frozen and hashable so it can be a Flax module field):
 
 * ``fusion``: ``"fsa"`` (default) | ``"concat"`` (SoundSpaces) | ``"emul"`` | ``"em"`` |
-  ``"fsa2"`` (two-token FSA reading); see :mod:`fsaavn_jax.models.fusion`.
+  ``"fsa2"`` (two-token FSA reading); see :mod:`fsaavn_jax.models.fusion`. ``"switch"`` with
+  ``fusions=(...)``: a ``FusionSwitch`` over those fusions whose branch is chosen by the traced
+  ``fusion_index`` argument of ``apply``, the parameter superset of a fusion sweep
+  (:func:`embed_in_switch`, :func:`extract_from_switch`).
 * ``encoder``: ``"cnn"`` (default, SoundSpaces CNNs) | ``"vit-v"`` / ``"capsule-v"`` (that encoder
   for vision, CNN for audio: the paper's "-V" rows) | ``"vit"`` / ``"capsule"`` (for both).
   ``vit_weights``: a local ViT-Ti/16 ``.npz`` for the pretrained "ViT-V" (none: "ViTScratch").
@@ -22,6 +25,8 @@ Call convention (time-major, PureJaxRL style)::
     "spectrogram": f32[T,B,65,W,2]} (only the keys the modality needs; a NamedTuple works too);
     done bool[T,B]: done[t] marks obs[t] as the first observation of an episode, so the hidden
     state is zeroed *before* step t;  logits f32[T,B,4] (STOP, FORWARD, LEFT, RIGHT);  value f32[T,B].
+    A switch policy takes ``fusion_index=i32[]`` too: ``policy.apply(params, hidden, (obs, done),
+    fusion_index=k)`` is fusion ``config.fusions[k]``.
 
 Heads as SoundSpaces (``CategoricalNet``, ``CriticHead``): actor orthogonal(gain 0.01), critic
 orthogonal(gain 1), zero biases.
@@ -48,7 +53,7 @@ from .encoders import (
     visual_channels,
     visual_input,
 )
-from .fusion import FUSIONS, fused_dim, make_fusion
+from .fusion import FUSIONS, FusionSwitch, fused_dim, make_fusion, switch_dim
 from .gru import ScannedGRU
 from .initializers import orthogonal
 from .vit import ViTEncoder, check_vit_weights_file, load_vit_npz
@@ -70,12 +75,20 @@ class PolicyConfig:
     conv_impl: str = "auto"  # "auto" (im2col on CPU, native elsewhere) | "native" | "im2col"
     fsa_impl: str = "taylor"  # "taylor" (O(N), exact to f32) | "direct" (O(N^2) reference)
     vit_weights: str | None = None  # local ViT-Ti/16 .npz for the visual ViT; never downloaded
+    fusions: tuple[str, ...] = ()  # the branches of fusion "switch" (empty otherwise)
 
     def __post_init__(self):
         object.__setattr__(self, "audio_shape", tuple(int(v) for v in self.audio_shape))
         object.__setattr__(self, "visual_shape", tuple(int(v) for v in self.visual_shape))
+        object.__setattr__(self, "fusions", tuple(self.fusions))
+        if self.fusion == "switch":
+            bad = [f for f in self.fusions if f not in FUSIONS]
+            if not self.fusions or bad or len(set(self.fusions)) != len(self.fusions):
+                raise ValueError(f"fusion 'switch' needs fusions: distinct names from {FUSIONS}, got {self.fusions}")
+        elif self.fusions:
+            raise ValueError(f"fusions={self.fusions} is only for fusion 'switch' (got fusion {self.fusion!r})")
         for name, value, allowed in (
-            ("fusion", self.fusion, FUSIONS),
+            ("fusion", self.fusion, FUSIONS + ("switch",)),
             ("encoder", self.encoder, ENCODERS),
             ("modality", self.modality, MODALITIES),
             ("conv_impl", self.conv_impl, CONV_IMPLS),
@@ -100,8 +113,22 @@ class PolicyConfig:
         return self.encoder if self.encoder in ("vit", "capsule") else "cnn"
 
     @property
+    def switch(self) -> bool:
+        """The fusion is a ``FusionSwitch`` chosen by a traced index."""
+        return self.fusion == "switch"
+
+    @property
+    def gru_input(self) -> int:
+        """Width of the fused features the GRU reads."""
+        visual = None if self.blind else self.hidden_size
+        if self.switch:
+            return switch_dim(self.fusions, self.hidden_size, visual)
+        return fused_dim(self.fusion, self.hidden_size, visual)
+
+    @property
     def name(self) -> str:
-        return f"{self.fusion}+{self.encoder}+{self.modality}+{self.audio_shape[0]}x{self.audio_shape[1]}"
+        fusion = f"switch({'|'.join(self.fusions)})" if self.switch else self.fusion
+        return f"{fusion}+{self.encoder}+{self.modality}+{self.audio_shape[0]}x{self.audio_shape[1]}"
 
 
 def _make_encoder(kind: str, hw: tuple[int, int], audio: bool, cfg: PolicyConfig, normalize=False):
@@ -127,7 +154,10 @@ class ActorCritic(nn.Module):
                 cfg.visual_kind, cfg.visual_shape, False, cfg, normalize=cfg.vit_weights is not None
             )
         self.audio_encoder = _make_encoder(cfg.audio_kind, cfg.audio_shape[:2], True, cfg)
-        self.fusion = make_fusion(cfg.fusion, cfg.fsa_impl)
+        if cfg.switch:
+            self.fusion = FusionSwitch(cfg.fusions, cfg.fsa_impl)
+        else:
+            self.fusion = make_fusion(cfg.fusion, cfg.fsa_impl)
         self.gru = ScannedGRU(cfg.hidden_size)
         self.actor = nn.Dense(
             cfg.num_actions, kernel_init=orthogonal(0.01),
@@ -137,9 +167,15 @@ class ActorCritic(nn.Module):
             1, kernel_init=orthogonal(1.0), bias_init=nn.initializers.zeros
         )
 
-    def embed(self, obs: Any) -> jax.Array:
-        """Encoders + fusion on any leading dims: obs [..., H, W, C] -> f32[..., fused_dim]."""
+    def embed(self, obs: Any, fusion_index: jax.Array | None = None) -> jax.Array:
+        """Encoders + fusion on any leading dims: obs [..., H, W, C] -> f32[..., gru_input].
+
+        ``fusion_index`` i32[]: the branch of a switch policy (required for one, refused otherwise).
+        """
         cfg = self.config
+        if cfg.switch != (fusion_index is not None):
+            raise ValueError("a switch policy needs fusion_index, and only a switch policy takes one "
+                             f"(fusion {cfg.fusion!r}, fusion_index {fusion_index!r})")
         spec = audio_input(obs)
         lead = spec.shape[:-3]
         flat = lambda x: x.reshape((-1,) + x.shape[len(lead):])  # noqa: E731
@@ -147,12 +183,12 @@ class ActorCritic(nn.Module):
         visual = None
         if not cfg.blind:
             visual = self.visual_encoder(flat(visual_input(obs, cfg.modality)))
-        fused = self.fusion(audio, visual)
+        fused = self.fusion(audio, visual, fusion_index) if cfg.switch else self.fusion(audio, visual)
         return fused.reshape(lead + fused.shape[-1:])
 
-    def __call__(self, hidden: jax.Array, xs: tuple[Any, jax.Array]):
+    def __call__(self, hidden: jax.Array, xs: tuple[Any, jax.Array], fusion_index: jax.Array | None = None):
         obs, done = xs
-        emb = self.embed(obs)  # f32[T,B,F]
+        emb = self.embed(obs, fusion_index)  # f32[T,B,F]
         hidden, states = self.gru(hidden, (emb, done))  # f32[B,H], f32[T,B,H]
         logits = self.actor(states)
         value = self.critic(states)[..., 0]
@@ -202,7 +238,9 @@ def init_policy(policy: ActorCritic, key: jax.Array, batch: int = 1):
         check_vit_weights_file(cfg.vit_weights)  # fail before the (slow) init
     obs = dummy_obs(cfg, 1, batch)
     done = jnp.zeros((1, batch), bool)
-    variables = policy.init(key, policy.initialize_carry(batch, cfg.hidden_size), (obs, done))
+    # A switch computes every branch, so any index creates every parameter.
+    index = {"fusion_index": jnp.zeros((), jnp.int32)} if cfg.switch else {}
+    variables = policy.init(key, policy.initialize_carry(batch, cfg.hidden_size), (obs, done), **index)
     if cfg.vit_weights is not None:
         params = dict(variables["params"])
         params["visual_encoder"] = load_vit_npz(cfg.vit_weights, params["visual_encoder"])
@@ -228,10 +266,11 @@ def count_layers(tree: Any) -> int:
 def summarize(config: PolicyConfig) -> dict[str, Any]:
     """Parameter and layer counts per part, without running the network (``jax.eval_shape``)."""
     policy = ActorCritic(config)
+    index = {"fusion_index": jnp.zeros((), jnp.int32)} if config.switch else {}
     shapes = jax.eval_shape(
         lambda k: policy.init(
             k, policy.initialize_carry(1, config.hidden_size),
-            (dummy_obs(config), jnp.zeros((1, 1), bool)),
+            (dummy_obs(config), jnp.zeros((1, 1), bool)), **index,
         ),
         jax.random.key(0),
     )["params"]
@@ -241,7 +280,64 @@ def summarize(config: PolicyConfig) -> dict[str, Any]:
         "params": count_params(shapes),
         "layers": count_layers(shapes),
         "parts": parts,
-        "gru_input": fused_dim(config.fusion, config.hidden_size,
-                               None if config.blind else config.hidden_size),
+        "gru_input": config.gru_input,
         "visual_channels": visual_channels(config.modality),
     }
+
+
+# --- the parameter superset of a fusion switch -----------------------------------------------
+#
+# A switch policy over fusions (f_0, ..., f_K-1) has every part of the standalone policies: the
+# same encoders, GRU and heads (the GRU's input weights ``w_ih`` with W = ``gru_input`` rows, the
+# widest fusion's), and under ``fusion`` the parameters of each fusion that has any. Fusion k's
+# standalone parameters embed in it with everything that fusion does not use set to zero: the
+# ``w_ih`` rows past its own width (the switch pads its output with zeros there) and the other
+# fusions' weights (their branches are not selected). Those zeros receive exactly zero gradients,
+# so Adam's moments and updates stay exactly zero, and the switch trains as the standalone policy
+# does, up to float rounding; ``extract_from_switch`` then drops only zeros. These functions work
+# on any tree laid out like the parameters (Adam's ``mu`` and ``nu`` too), with or without
+# leading (seed) axes.
+
+
+def embed_in_switch(params: dict, fusion: str, like: dict) -> dict:
+    """Fusion ``fusion``'s standalone parameter tree in the layout of the switch tree ``like``.
+
+    ``like``: the switch policy's parameters or their shapes (``jax.eval_shape``), without leading
+    axes; ``params`` may have leading axes (e.g. [S] seeds), which the result keeps.
+
+    Raises:
+      ValueError: ``params`` and ``like`` are not the same network up to the fusion.
+    """
+    if set(params) - {"fusion"} != set(like) - {"fusion"}:
+        raise ValueError(f"{sorted(params)} and {sorted(like)} are not the same network up to the fusion")
+    w = params["gru"]["w_ih"]  # f32[..., D_k, 3H]
+    lead = w.shape[:-2]
+    zeros = lambda tree: jax.tree_util.tree_map(lambda x: jnp.zeros(lead + x.shape, x.dtype), tree)  # noqa: E731
+    out = {name: sub for name, sub in params.items() if name != "fusion"}
+    pad = like["gru"]["w_ih"].shape[0] - w.shape[-2]
+    if pad < 0 or like["gru"]["w_ih"].shape[1] != w.shape[-1]:
+        raise ValueError(f"GRU input weights {w.shape[-2:]} do not fit in the switch's {like['gru']['w_ih'].shape}")
+    out["gru"] = {**params["gru"], "w_ih": jnp.concatenate([w, jnp.zeros(lead + (pad, w.shape[-1]), w.dtype)], -2)}
+    if "fusion" in like:
+        out["fusion"] = {f: params["fusion"] if f == fusion else zeros(sub) for f, sub in like["fusion"].items()}
+    return out
+
+
+def extract_from_switch(params: dict, fusion: str, gru_input: int) -> dict:
+    """Fusion ``fusion``'s standalone tree (GRU input width ``gru_input``) out of a switch tree.
+
+    The inverse of :func:`embed_in_switch` when what it drops is zero (``switch_residue``).
+    """
+    out = {name: sub for name, sub in params.items() if name != "fusion"}
+    out["gru"] = {**params["gru"], "w_ih": params["gru"]["w_ih"][..., :gru_input, :]}
+    if fusion in params.get("fusion", {}):
+        out["fusion"] = params["fusion"][fusion]
+    return out
+
+
+def switch_residue(params: dict, fusion: str, gru_input: int) -> list[jax.Array]:
+    """The parts of a switch tree that fusion ``fusion`` does not use (zero in a faithful embedding)."""
+    rest = [params["gru"]["w_ih"][..., gru_input:, :]]
+    rest += [leaf for f, sub in params.get("fusion", {}).items() if f != fusion
+             for leaf in jax.tree_util.tree_leaves(sub)]
+    return rest
