@@ -4,9 +4,9 @@ PureJaxRL style: ``make_train(config)`` returns pure functions; ``trainer.train(
 algorithm (``config.num_updates`` updates) inside one ``jax.jit``, and ``trainer.chunk`` runs K
 updates at a time for the host loop of ``train.py`` (progress bar, logs, checkpoints). The
 hyper-parameters a sweep may vary (``Hyperparams``: learning rate, entropy and value
-coefficients, clip range, gamma, lambda, p_move, distance reward scale) are data in the runner
-state, so ``jax.vmap(trainer.train)(keys, stack_hparams([...]))`` trains seeds and variants in one
-program.
+coefficients, clip range, gamma, lambda, p_move, distance reward scale, and the branch of a
+fusion-switch policy) are data in the runner state, so ``jax.vmap(trainer.train)(keys,
+stack_hparams([...]))`` trains seeds and variants in one program (``fsaavn_jax.sweep``).
 
 One update (paper Algorithm 1, hyper-parameters of Table 4):
 
@@ -70,11 +70,14 @@ class PPOConfig:
 
 @struct.dataclass
 class Hyperparams:
-    """The hyper-parameters that a sweep may vary inside one program (all f32[]).
+    """The hyper-parameters that a sweep may vary inside one program (f32[], ``fusion_index`` i32[]).
 
     They are data in ``RunnerState``, not constants of the compiled program, so ``jax.vmap`` over a
-    batch of them trains several variants at once (``sweep``). Everything that changes shapes
-    (network width, fusion, number of envs) stays in ``PPOConfig``/the policy.
+    batch of them trains several variants at once (``fsaavn_jax.sweep``). Everything that changes
+    shapes (network width, number of envs) stays in ``PPOConfig``/the policy; the fusion can vary
+    only through a switch policy (``PolicyConfig(fusion="switch")``), whose branch
+    ``fusion_index`` selects. It is None for every other policy, so their runner states (and
+    checkpoints) have no such leaf.
     """
 
     lr: jnp.ndarray
@@ -85,6 +88,7 @@ class Hyperparams:
     gae_lambda: jnp.ndarray
     p_move: jnp.ndarray
     distance_reward_scale: jnp.ndarray
+    fusion_index: jnp.ndarray | None = None
 
     @classmethod
     def from_config(cls, ppo: "PPOConfig", env_params) -> "Hyperparams":
@@ -168,8 +172,16 @@ def make_train(ppo: PPOConfig, env: AVNavEnv, env_params, policy: ActorCritic) -
         """1 at the first update, falling linearly towards 0 at ``num_updates`` (Table 4: unused)."""
         return 1.0 - runner.update.astype(jnp.float32) / ppo.num_updates
 
+    def apply(params, hp: Hyperparams, hidden, xs):
+        """The policy on (hidden f32[E,H], (obs [T,E,...], first bool[T,E])); a switch policy's
+        branch is ``hp.fusion_index``."""
+        index = {"fusion_index": hp.fusion_index} if cfg.switch else {}
+        return policy.apply({"params": params}, hidden, xs, **index)
+
     def init(key, hparams: Hyperparams | None = None) -> RunnerState:
         hparams = Hyperparams.from_config(ppo, env_params) if hparams is None else hparams
+        if cfg.switch and hparams.fusion_index is None:
+            raise ValueError("a fusion-switch policy trains with hparams.fusion_index set (which fusion)")
         k_params, k_env, k_run = jax.random.split(key, 3)
         hidden = policy.initialize_carry(n_envs, cfg.hidden_size)
         variables = init_policy(policy, k_params, n_envs)  # also loads local ViT weights when given
@@ -186,17 +198,17 @@ def make_train(ppo: PPOConfig, env: AVNavEnv, env_params, policy: ActorCritic) -
             hparams=hparams,
         )
 
-    def act(params, hidden, obs, first):
+    def act(params, hp, hidden, obs, first):
         """One policy step: (hidden f32[E,H], obs [E,...], first bool[E]) -> (hidden, logits, value)."""
         obs1 = jax.tree_util.tree_map(lambda x: x[None], obs)
-        hidden, logits, value = policy.apply({"params": params}, hidden, (obs1, first[None]))
+        hidden, logits, value = apply(params, hp, hidden, (obs1, first[None]))
         return hidden, logits[0], value[0]
 
     def rollout(runner: RunnerState):
         def step(carry, _):
             env_state, obs, first, hidden, key = carry
             key, k_act, k_env = jax.random.split(key, 3)
-            hidden, logits, value = act(runner.train_state.params, hidden, obs, first)
+            hidden, logits, value = act(runner.train_state.params, runner.hparams, hidden, obs, first)
             action = jax.random.categorical(k_act, logits)
             log_prob = jax.nn.log_softmax(logits)[jnp.arange(n_envs), action]
             next_obs, env_state, reward, done, info = v_step(
@@ -210,7 +222,7 @@ def make_train(ppo: PPOConfig, env: AVNavEnv, env_params, policy: ActorCritic) -
         return env_state, obs, first, hidden, key, traj
 
     def loss_fn(params, hidden0, traj: Transition, adv, targets, clip_eps, hp: Hyperparams):
-        _, logits, value = policy.apply({"params": params}, hidden0, (traj.obs, traj.first))
+        _, logits, value = apply(params, hp, hidden0, (traj.obs, traj.first))
         logp_all = jax.nn.log_softmax(logits)
         log_prob = jnp.take_along_axis(logp_all, traj.action[..., None], axis=-1)[..., 0]
         ratio = jnp.exp(log_prob - traj.log_prob)
@@ -228,7 +240,7 @@ def make_train(ppo: PPOConfig, env: AVNavEnv, env_params, policy: ActorCritic) -
     def update(runner: RunnerState, _=None):
         hidden0 = runner.hidden
         env_state, obs, first, hidden, key, traj = rollout(runner)
-        _, _, last_value = act(runner.train_state.params, hidden, obs, first)
+        _, _, last_value = act(runner.train_state.params, runner.hparams, hidden, obs, first)
         hp = runner.hparams
         adv, targets = gae(traj.reward, traj.value, traj.done, last_value, hp.gamma, hp.gae_lambda)
         clip_eps = hp.clip_eps * decay(runner) if ppo.anneal_clip else hp.clip_eps
