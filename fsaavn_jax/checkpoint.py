@@ -35,6 +35,21 @@ class Checkpointer:
         """The update number of the newest complete checkpoint, or None."""
         return self._manager.latest_step()
 
+    def updates(self) -> list[int]:
+        """The update numbers of every complete checkpoint kept, oldest first."""
+        return sorted(int(u) for u in self._manager.all_steps())
+
+    def drop_after(self, update: int) -> list[int]:
+        """Delete the checkpoints of the updates after ``update``; returns their update numbers.
+
+        For a run resumed from an older checkpoint (a sweep whose variants were not all saved at the
+        newest update): it recomputes those updates and saves them again.
+        """
+        later = [u for u in self.updates() if u > update]
+        for u in later:
+            self._manager.delete(u)
+        return later
+
     def restore(self, like=None, update: int | None = None):
         """The checkpoint of ``update`` (default: the newest), shaped like the pytree ``like``.
 
