@@ -15,6 +15,12 @@ the run directory, which also holds the resolved ``config.json``. ``--resume RUN
 exactly where the newest checkpoint stopped; Ctrl-C saves a checkpoint first; a NaN or inf loss
 stops the run with a message naming the last good checkpoint.
 
+Sweeps: ``--sweep FIELD=V1,V2,...`` (repeatable) trains the Cartesian product of the value lists,
+``--num-seeds`` seeds each, all in one compiled program (``fsaavn_jax.sweep``): the
+hyper-parameters lr, ent_coef, vf_coef, clip_eps, gamma, gae_lambda, p_move and
+distance_reward_scale, and the fusion (``--sweep fusion=fsa,concat,emul,em`` is Table 1 in one
+program). The run directory then holds ``sweep.json`` and one ordinary run directory per variant.
+
 Several devices (GPUs, or CPU cores with ``XLA_FLAGS=--xla_force_host_platform_device_count=2``)
 are used for data parallelism when the number of environments splits evenly over them; see
 ``ppo.shard_runner``. Multi-host runs call ``jax.distributed.initialize()`` first on every host and
@@ -57,11 +63,21 @@ from fsaavn_jax.checkpoint import Checkpointer
 from fsaavn_jax.envs import MEASUREMENTS, AVNavEnv, EnvConfig
 from fsaavn_jax.metrics import METRIC_NAMES, compute_metrics
 from fsaavn_jax.models.policy import ActorCritic
-from fsaavn_jax.ppo import PPOConfig, make_train, policy_config_for, shard_runner
+from fsaavn_jax.ppo import Hyperparams, PPOConfig, make_train, policy_config_for, shard_runner
 from fsaavn_jax.audio.tap_bank import procedural_tap_bank
 from fsaavn_jax.scenes import SceneBank, builtin_scenes, from_ascii
 from fsaavn_jax.scenes.sets import load_procedural
 from fsaavn_jax.scenes.soundspaces import load_soundspaces
+from fsaavn_jax.sweep import (
+    FLOAT_FIELDS,
+    Members,
+    grid_variants,
+    is_sweep_dir,
+    parse_sweep,
+    read_sweep,
+    variant_dir_name,
+    write_sweep,
+)
 
 
 def _field(default, help: str, **kw):
@@ -110,6 +126,8 @@ class TrainConfig:
     image_size: int | None = _field(None, "side of the egocentric views (paper: 128)")
     hidden_size: int | None = _field(None, "GRU and encoder width (paper: 512)")
     p_move: float = _field(0.3, "probability that the target moves after a non-STOP action")
+    distance_reward_scale: float = _field(1.0, "weight of the soundspaces reward's distance term (reward per "
+                                          "metre of geodesic distance gained; unused by the paper reward)")
     max_episode_steps: int | None = _field(None, "episode length limit (paper: 500)")
     updates_per_chunk: int | None = _field(None, "updates per compiled call; the host logs between calls")
     checkpoint_every: int | None = _field(None, "save a checkpoint every this many updates (and at the end)")
@@ -118,9 +136,21 @@ class TrainConfig:
                                 "with its saved config (other flags are ignored, except --num-updates to extend it)")
     seed: int = _field(0, "random seed (of the first seed when --num-seeds > 1)")
     num_seeds: int = _field(1, "seeds seed, seed+1, ... trained together, vmapped in one program")
+    sweep: tuple[str, ...] = _field((), "FIELD=V1,V2,...: train every combination of the values given (repeat the "
+                                    "flag for more fields), --num-seeds seeds each, in one program; one run "
+                                    "directory per variant under the run directory, listed in its sweep.json. "
+                                    f"Fields: {', '.join(FLOAT_FIELDS)}, fusion", repeat=True,
+                                    metavar="FIELD=V1,V2,...")
     out: str = _field("runs", "directory under which the run directory is created")
-    name: str | None = _field(None, "run directory name (default: <env>-<fusion>-<modality>-s<seed>-<time>)")
+    name: str | None = _field(None, "run directory name (default: <env>-<fusion>-<modality>-s<seed>-<time>, "
+                              "<env>-sweep-<fields>-<modality>-s<seed>-<time> for a sweep)")
 
+    def __post_init__(self):
+        # From the CLI and from config.json the flags come as a list; keep the config hashable.
+        object.__setattr__(self, "sweep", tuple(self.sweep or ()))
+
+
+CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(TrainConfig))
 
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(num_steps=150, lr=2.5e-4, image_size=128, hidden_size=512, max_episode_steps=500,
@@ -156,7 +186,10 @@ def resolve(config: TrainConfig) -> TrainConfig:
         values["num_updates"] = max(1, math.ceil(values["total_steps"] / (values["num_envs"] * values["num_steps"])))
     if values["name"] is None:
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        values["name"] = f"{values['env']}-{values['fusion']}-{values['modality']}-s{values['seed']}-{stamp}"
+        what = values["fusion"]
+        if config.sweep:
+            what = "sweep-" + "-".join(parse_sweep(config.sweep, CONFIG_FIELDS))
+        values["name"] = f"{values['env']}-{what}-{values['modality']}-s{values['seed']}-{stamp}"
     return TrainConfig(**values)
 
 
@@ -207,7 +240,8 @@ def build_env(config: TrainConfig, scene_split: str = "train", sound_subset: str
         where = (f"{int(bank.scene_mask.sum())} procedural {config.env} {scene_split} scenes, "
                  f"{audio.num_sounds} {config.split}/{sound_subset} sound(s), rendered binaural audio")
     env = AVNavEnv(bank, EnvConfig(modality=config.modality, reward=config.reward))
-    env_params = env.default_params.replace(max_steps=config.max_episode_steps, p_move=config.p_move, audio=audio)
+    env_params = env.default_params.replace(max_steps=config.max_episode_steps, p_move=config.p_move,
+                                            distance_reward_scale=config.distance_reward_scale, audio=audio)
     return (env, env_params, where, scenes) if with_scenes else (env, env_params, where)
 
 
@@ -224,21 +258,39 @@ def soundspaces_dir(config: TrainConfig) -> str | None:
 def build(config: TrainConfig):
     """(env, env_params, policy, ppo, a description of the scenes) for a resolved config."""
     env, env_params, where = build_env(config)
-    policy = ActorCritic(policy_config_for(env, fusion=config.fusion, encoder=config.encoder,
-                                           hidden_size=config.hidden_size))
-    ppo = PPOConfig(
+    return env, env_params, make_policy(env, config), ppo_config(config), where
+
+
+def make_policy(env: AVNavEnv, config: TrainConfig, **overrides) -> ActorCritic:
+    """The config's policy for ``env``'s observations; ``overrides`` replace PolicyConfig fields
+    (a sweep's switch: ``fusion="switch", fusions=(...)``)."""
+    kw = dict(fusion=config.fusion, encoder=config.encoder, hidden_size=config.hidden_size)
+    return ActorCritic(policy_config_for(env, **{**kw, **overrides}))
+
+
+def ppo_config(config: TrainConfig) -> PPOConfig:
+    return PPOConfig(
         num_envs=config.num_envs, num_steps=config.num_steps, num_updates=config.num_updates,
         update_epochs=config.update_epochs, num_minibatches=config.num_minibatches, gamma=config.gamma,
         gae_lambda=config.gae_lambda, clip_eps=config.clip_eps, vf_coef=config.vf_coef,
         ent_coef=config.ent_coef, lr=config.lr, max_grad_norm=config.max_grad_norm,
         anneal_lr=config.anneal_lr, anneal_clip=config.anneal_clip,
     )
-    return env, env_params, policy, ppo, where
+
+
+def hyperparams(config: TrainConfig, env_params) -> Hyperparams:
+    """The traced hyper-parameters of a resolved config (what a sweep varies)."""
+    return Hyperparams.from_config(ppo_config(config), env_params.replace(
+        p_move=config.p_move, distance_reward_scale=config.distance_reward_scale))
 
 
 def read_config(run_dir: str) -> TrainConfig:
     """The resolved ``TrainConfig`` a run saved in ``run_dir/config.json``."""
     path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path) and is_sweep_dir(run_dir):
+        dirs = [v["dir"] for v in read_sweep(run_dir)["variants"]]
+        raise FileNotFoundError(f"{run_dir} is a sweep, not a run directory: its variants' run directories are "
+                                f"{dirs} (listed in its sweep.json)")
     if not os.path.exists(path):
         raise FileNotFoundError(f"{path} does not exist: {run_dir} is not a run directory")
     with open(path) as fh:
@@ -301,13 +353,22 @@ def parse_args(argv=None) -> TrainConfig:
     for f in dataclasses.fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
         kind = f.type if isinstance(f.type, type) else str(f.type)
+        if f.metadata.get("repeat"):
+            ap.add_argument(flag, action="append", default=[], metavar=f.metadata.get("metavar"),
+                            help=f.metadata["help"] + " (repeatable)")
+            continue
         if f.default is False or f.default is True:
             ap.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default, help=f.metadata["help"])
             continue
         caster = int if "int" in str(kind) else float if "float" in str(kind) else str
         ap.add_argument(flag, type=caster, default=f.default, choices=f.metadata.get("choices"),
                         help=f.metadata["help"] + (f" (default: {f.default})" if f.default is not None else ""))
-    return TrainConfig(**vars(ap.parse_args(argv)))
+    config = TrainConfig(**vars(ap.parse_args(argv)))
+    try:
+        parse_sweep(config.sweep, CONFIG_FIELDS)
+    except ValueError as e:
+        ap.error(str(e))
+    return config
 
 
 def chunk_summary(metrics: dict) -> tuple[dict, dict]:
@@ -336,61 +397,209 @@ def _open_metrics(path: str, keep_through: int):
     return fh, writer
 
 
-def run(config: TrainConfig) -> str:
-    """Train (or resume); returns the run directory."""
+@dataclasses.dataclass(frozen=True)
+class _Variant:
+    """One run directory that the program writes: the run itself, or one variant of a sweep."""
+
+    config: TrainConfig  # resolved, with the variant's values
+    run_dir: str
+    label: str  # the variant's directory name in a sweep; "" for a plain run
+
+
+def _write_config(run_dir: str, config: TrainConfig) -> None:
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, "config.json"), "w") as fh:
+        json.dump(dataclasses.asdict(config), fh, indent=2)
+
+
+def _prepare(config: TrainConfig) -> tuple[str, list[_Variant], tuple[str, ...]]:
+    """(the run directory, the run directories it trains, the swept fields) of a new or resumed run.
+
+    A new run's config.json (a sweep's sweep.json and its variants' config.json) is written here.
+    """
     if config.resume:
+        if config.sweep:
+            raise ValueError("--sweep cannot be combined with --resume: a resumed sweep keeps the grid of its sweep.json")
         # The saved config rules; only the run's length may be extended.
         longer = {"num_updates": config.num_updates} if config.num_updates else {}
-        config = dataclasses.replace(read_config(config.resume), **longer, resume=config.resume)
-        run_dir = config.resume
-    else:
-        config = resolve(config)
-        run_dir = os.path.join(config.out, config.name)
-        if os.path.exists(os.path.join(run_dir, "checkpoints")):
-            raise FileExistsError(f"{run_dir} already holds a run; use --resume {run_dir} or another --name")
-        os.makedirs(run_dir, exist_ok=True)
-        with open(os.path.join(run_dir, "config.json"), "w") as fh:
-            json.dump(dataclasses.asdict(config), fh, indent=2)
-    env, env_params, policy, ppo, where = build(config)
-    print(f"run {run_dir}: {policy.config.name}, {config.num_envs} envs x {config.num_steps} steps x "
+        saved = lambda d: dataclasses.replace(read_config(d), **longer, resume=d)  # noqa: E731
+        if not is_sweep_dir(config.resume):
+            return config.resume, [_Variant(saved(config.resume), config.resume, "")], ()
+        spec = read_sweep(config.resume)
+        variants = [_Variant(saved(os.path.join(config.resume, v["dir"])), os.path.join(config.resume, v["dir"]),
+                             v["dir"]) for v in spec["variants"]]
+        return config.resume, variants, tuple(spec["grid"])
+    config = resolve(config)
+    grid = parse_sweep(config.sweep, CONFIG_FIELDS)
+    root = os.path.join(config.out, config.name)
+    if os.path.exists(os.path.join(root, "checkpoints")) or is_sweep_dir(root):
+        raise FileExistsError(f"{root} already holds a run; use --resume {root} or another --name")
+    if not grid:
+        _write_config(root, config)
+        return root, [_Variant(config, root, "")], ()
+    if "distance_reward_scale" in grid and config.reward != "soundspaces":
+        raise ValueError(f"--sweep distance_reward_scale: the {config.reward} reward does not use it "
+                         "(--reward soundspaces does)")
+    variants = []
+    for values in grid_variants(grid):
+        label = variant_dir_name(values)
+        variants.append(_Variant(dataclasses.replace(config, sweep=(), out=root, name=label, **values),
+                                 os.path.join(root, label), label))
+        _write_config(variants[-1].run_dir, variants[-1].config)
+    write_sweep(root, dataclasses.asdict(config), grid, [(v.label, {f: getattr(v.config, f) for f in grid})
+                                                         for v in variants])
+    return root, variants, tuple(grid)
+
+
+def _check_variants_agree(variants: list[_Variant], swept: tuple[str, ...]) -> None:
+    """All variants of one program share every field but the swept ones (a resumed sweep's
+    config.json files may have been edited)."""
+    own = set(swept) | {"out", "name", "resume"}
+    base = variants[0].config
+    for v in variants[1:]:
+        differ = [f for f in CONFIG_FIELDS if f not in own and getattr(v.config, f) != getattr(base, f)]
+        if differ:
+            raise ValueError(f"{v.run_dir}/config.json differs from {variants[0].run_dir}/config.json in {differ}: "
+                             "the variants of a sweep may differ only in the swept fields")
+
+
+def _common_checkpoint(ckpts: list[Checkpointer], variants: list[_Variant]) -> int:
+    """The newest update that every variant has a checkpoint of (a run stopped between the saves of
+    two variants resumes from the one before)."""
+    have = []
+    for ckpt, v in zip(ckpts, variants):
+        if not ckpt.updates():
+            raise FileNotFoundError(f"no checkpoint under {ckpt.directory}")
+        have.append(set(ckpt.updates()))
+    common = set.intersection(*have)
+    if not common:
+        raise FileNotFoundError(f"no update has a checkpoint in every variant of {os.path.dirname(variants[0].run_dir)}: "
+                                + "; ".join(f"{v.label}: {sorted(h)}" for v, h in zip(variants, have)))
+    return max(common)
+
+
+class _RunLog:
+    """metrics.csv and the TensorBoard runs (one per seed) of one run directory."""
+
+    def __init__(self, run_dir: str, seeds: list[int], done_updates: int, steps_per_update: int):
+        self.csv_path = os.path.join(run_dir, "metrics.csv")
+        self._fh, self._writer = _open_metrics(self.csv_path, done_updates)
+        # purge_step drops events a previous attempt logged after the restored checkpoint.
+        self._tb = {seed: SummaryWriter(os.path.join(run_dir, "tb", f"seed{seed}"),
+                                        purge_step=done_updates * steps_per_update or None) for seed in seeds}
+
+    def write(self, row: dict) -> None:
+        self._writer.writerow(row)
+        tb = self._tb[row["seed"]]
+        for name in CSV_FIELDS[4:]:
+            group = "metrics" if name in METRIC_NAMES or name == "episodes" else "train"
+            if np.isfinite(row[name]):
+                tb.add_scalar(f"{group}/{name}", row[name], row["env_steps"])
+        tb.flush()
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+        for w in self._tb.values():
+            w.close()
+
+
+def _program(config: TrainConfig, variants: list[_Variant], env: AVNavEnv, env_params):
+    """(the trainer of the one program, its ``Members``, ``start``) for the run directories ``variants``.
+
+    ``start(variant)`` is the variant's initial state as its own non-sweep run would have it (the
+    standalone trainer of its fusion, its seeds' keys and hyper-parameters); with
+    ``abstract=True`` only its shapes, to restore a checkpoint into. The program uses a fusion
+    switch when the variants' fusions differ.
+    """
+    ppo = ppo_config(config)
+    fusions = tuple(dict.fromkeys(v.config.fusion for v in variants))
+    trainers = {f: make_train(ppo, env, env_params, make_policy(env, config, fusion=f)) for f in fusions}
+    program = trainers[fusions[0]] if len(fusions) == 1 else make_train(
+        ppo, env, env_params, make_policy(env, config, fusion="switch", fusions=fusions))
+    hps = {v.run_dir: hyperparams(v.config, env_params) for v in variants}
+    members = Members(config.num_seeds, [v.config.fusion for v in variants], program, trainers,
+                      hps[variants[0].run_dir])
+    if config.num_seeds == 1:
+        key = jax.random.PRNGKey(config.seed)
+        inits = {f: jax.jit(tr.init) for f, tr in trainers.items()}
+    else:  # the seeds' keys; one init program per fusion, the hyper-parameters are its data
+        key = jax.vmap(jax.random.PRNGKey)(jnp.arange(config.seed, config.seed + config.num_seeds))
+        inits = {f: jax.jit(jax.vmap(tr.init, in_axes=(0, None))) for f, tr in trainers.items()}
+
+    def start(variant: _Variant, abstract: bool = False):
+        init = inits[variant.config.fusion]
+        return (jax.eval_shape(init, key, hps[variant.run_dir]) if abstract else init(key, hps[variant.run_dir]))
+
+    return program, members, start
+
+
+def run(config: TrainConfig) -> str:
+    """Train (or resume) a run, a multi-seed run or a sweep; returns the run directory (a sweep's root).
+
+    All three are one compiled program and one host loop: the program trains ``members.size``
+    members (variants x seeds), and ``Members`` maps its state to each run directory's own.
+    """
+    root, variants, swept = _prepare(config)
+    _check_variants_agree(variants, swept)
+    config = variants[0].config  # every field the variants share
+    sweep = bool(swept)
+    env, env_params, where = build_env(config)
+    seeds = list(range(config.seed, config.seed + config.num_seeds))
+    program, members, start = _program(config, variants, env, env_params)
+    if sweep:
+        print(f"sweep {root}: {len(variants)} variants ({'; '.join(v.label for v in variants)}) x {len(seeds)} "
+              f"seed(s) = {members.size} members in one program")
+    print(f"run {root}: {program.policy.config.name}, {config.num_envs} envs x {config.num_steps} steps x "
           f"{config.num_updates} updates, on {where}")
 
-    trainer = make_train(ppo, env, env_params, policy)
-    seeds = list(range(config.seed, config.seed + config.num_seeds))
-    if len(seeds) == 1:
-        init, chunk = trainer.init, trainer.chunk
-        key = jax.random.PRNGKey(config.seed)
-    else:  # one program trains every seed: vmap over a leading seed axis of the runner state
-        init = jax.vmap(trainer.init)
-        chunk = jax.jit(lambda r, k: jax.vmap(lambda one: trainer.chunk(one, k))(r), static_argnums=1)
-        key = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
-    runner = jax.jit(init)(key)
-    ckpt = Checkpointer(run_dir, keep=config.keep_checkpoints)
+    ckpts = [Checkpointer(v.run_dir, keep=config.keep_checkpoints) for v in variants]
     if config.resume:
-        runner = ckpt.restore(runner)
+        update = _common_checkpoint(ckpts, variants)
+        for ck, v in zip(ckpts, variants):
+            dropped = ck.drop_after(update)  # recomputed (identically) from the common update
+            if dropped:
+                print(f"{v.run_dir}: dropped the checkpoints of updates {dropped}, after the newest common one")
+        states = [ck.restore(start(v, abstract=True), update) for ck, v in zip(ckpts, variants)]
+    else:
+        states = [start(v) for v in variants]
+    runner = members.join(states)
     done_updates = int(np.asarray(runner.update).ravel()[0])
     if config.resume:
-        print(f"resumed from the checkpoint of update {done_updates}")
+        print(f"resumed from the checkpoint of update {done_updates}" + (" of every variant" if sweep else ""))
+    if members.size == 1:
+        chunk = program.chunk
+    else:  # one program trains every member: vmap over the leading member axis of the runner state
+        chunk = jax.jit(lambda r, k: jax.vmap(lambda one: program.chunk(one, k))(r), static_argnums=1)
     if jax.device_count() > 1:
-        if len(seeds) == 1 and config.num_envs % jax.device_count() == 0:
+        if members.size == 1 and config.num_envs % jax.device_count() == 0:
             runner = shard_runner(runner)
             print(f"data parallel: {config.num_envs} environments over {jax.device_count()} devices")
         else:
             print(f"note: using one of {jax.device_count()} devices ({config.num_envs} environments, "
-                  f"{len(seeds)} seeds: data parallelism needs one seed and envs that split evenly)")
+                  f"{members.size} members: data parallelism needs one member and envs that split evenly)")
     t0 = time.perf_counter()
     print("compiling the training program...", end=" ", flush=True)
     chunk.lower(runner, min(config.updates_per_chunk, config.num_updates)).compile()
     print(f"{time.perf_counter() - t0:.1f} s")
 
+    def save(update: int, state) -> None:
+        """A checkpoint of ``update`` in every run directory, each of its own part of ``state``."""
+        for ckpt, part in zip(ckpts, members.split(state)):
+            ckpt.save(update, part)
+
+    def who(m: int) -> str:
+        v, s = members.variant_seed(m)
+        return f"{variants[v].label} seed {seeds[s]}" if sweep else f"seed {seeds[s]}"
+
+    saved_where = f"the checkpoints/ of every variant under {root}" if sweep else ckpts[0].directory
     steps_per_update = config.num_envs * config.num_steps
-    csv_path = os.path.join(run_dir, "metrics.csv")
-    fh, writer = _open_metrics(csv_path, done_updates)
-    # purge_step drops events a previous attempt logged after the restored checkpoint.
-    tb = {seed: SummaryWriter(os.path.join(run_dir, "tb", f"seed{seed}"), purge_step=done_updates * steps_per_update or None)
-          for seed in seeds}
-    bar = tqdm(total=config.num_updates * steps_per_update, initial=done_updates * steps_per_update, unit="step",
-               unit_scale=True, desc="train", file=sys.stdout, mininterval=1.0)
+    steps_per_member_update = members.size * steps_per_update  # the bar counts every member's steps
+    logs = [_RunLog(v.run_dir, seeds, done_updates, steps_per_update) for v in variants]
+    bar = tqdm(total=config.num_updates * steps_per_member_update, initial=done_updates * steps_per_member_update,
+               unit="step", unit_scale=True, desc="train", file=sys.stdout, mininterval=1.0)
     t_start = time.perf_counter()
     try:
         while done_updates < config.num_updates:
@@ -400,49 +609,48 @@ def run(config: TrainConfig) -> str:
             new_runner, metrics = chunk(runner, k)
             metrics = jax.device_get(metrics)
             dt = time.perf_counter() - t0
-            per_seed = [chunk_summary(metrics if len(seeds) == 1 else jax.tree_util.tree_map(lambda x: x[i], metrics))
-                        for i in range(len(seeds))]
-            bad = [seed for seed, (losses, _) in zip(seeds, per_seed) if not np.isfinite(losses["total_loss"])]
+            per_member = [chunk_summary(members.member(metrics, m)) for m in range(members.size)]
+            bad = [m for m, (losses, _) in enumerate(per_member) if not np.isfinite(losses["total_loss"])]
             if bad:
-                ckpt.save(done_updates, runner)  # the last good state
+                save(done_updates, runner)  # the last good state
                 raise FloatingPointError(
-                    f"non-finite loss (seeds {bad}) in updates {done_updates + 1}..{done_updates + k}; stopped. The "
-                    f"last good state is the checkpoint of update {done_updates} in {ckpt.directory}"
+                    f"non-finite loss ({', '.join(who(m) for m in bad)}) in updates {done_updates + 1}.."
+                    f"{done_updates + k}; stopped. The last good state is the checkpoint of update {done_updates} "
+                    f"in {saved_where}"
                 )
             runner, done_updates = new_runner, done_updates + k
-            for seed, (losses, paper) in zip(seeds, per_seed):
-                row = {
-                    "seed": seed, "update": done_updates, "env_steps": done_updates * steps_per_update,
+            for m, (losses, paper) in enumerate(per_member):
+                v, s = members.variant_seed(m)
+                logs[v].write({
+                    "seed": seeds[s], "update": done_updates, "env_steps": done_updates * steps_per_update,
                     "wall_s": round(time.perf_counter() - t_start, 3),
-                    "steps_per_s": round(len(seeds) * k * steps_per_update / dt, 1),
-                    "episodes": paper["episodes"], **{m: paper.get(m, float("nan")) for m in METRIC_NAMES},
+                    # the whole program's rate: all members (seeds and variants) together
+                    "steps_per_s": round(k * steps_per_member_update / dt, 1),
+                    "episodes": paper["episodes"], **{m_: paper.get(m_, float("nan")) for m_ in METRIC_NAMES},
                     **{f: losses[f] for f in CSV_FIELDS if f in losses},
-                }
-                writer.writerow(row)
-                for name in CSV_FIELDS[4:]:
-                    group = "metrics" if name in METRIC_NAMES or name == "episodes" else "train"
-                    if np.isfinite(row[name]):
-                        tb[seed].add_scalar(f"{group}/{name}", row[name], row["env_steps"])
-                tb[seed].flush()
-            fh.flush()
+                })
+            for log in logs:
+                log.flush()
             if done_updates % config.checkpoint_every == 0 or done_updates == config.num_updates:
-                ckpt.save(done_updates, runner)
-            bar.update(k * steps_per_update)
-            mean = lambda m: np.mean([p.get(m, np.nan) for _, p in per_seed])  # noqa: E731
+                save(done_updates, runner)
+            bar.update(k * steps_per_member_update)
+            mean = lambda m: np.mean([p.get(m, np.nan) for _, p in per_member])  # noqa: E731
             bar.set_postfix(ret=f"{mean('R_mean'):.2f}", SRT=f"{mean('SRT'):.2f}", refresh=False)
     except KeyboardInterrupt:
         bar.close()
-        ckpt.save(done_updates, runner)
-        print(f"\ninterrupted: saved the checkpoint of update {done_updates}; continue with --resume {run_dir}")
+        save(done_updates, runner)
+        print(f"\ninterrupted: saved the checkpoint of update {done_updates}"
+              f"{' of every variant' if sweep else ''}; continue with --resume {root}")
         raise SystemExit(130)
     finally:
-        fh.close()
-        for w in tb.values():
-            w.close()
-        ckpt.close()
+        for log in logs:
+            log.close()
+        for ckpt in ckpts:
+            ckpt.close()
     bar.close()
-    print(f"done: {done_updates} updates in {time.perf_counter() - t_start:.0f} s; metrics in {csv_path}")
-    return run_dir
+    where_metrics = f"each variant's metrics.csv under {root}" if sweep else logs[0].csv_path
+    print(f"done: {done_updates} updates in {time.perf_counter() - t_start:.0f} s; metrics in {where_metrics}")
+    return root
 
 
 def main(argv=None):
