@@ -37,7 +37,7 @@ from flax import struct
 from flax.training.train_state import TrainState
 
 from fsaavn_jax.envs import MEASUREMENTS, AVNavEnv, EnvState
-from fsaavn_jax.models.policy import ActorCritic, PolicyConfig, init_policy
+from fsaavn_jax.models.policy import ActorCritic, PolicyConfig, apply_in_chunks, init_policy
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,8 +59,15 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     anneal_lr: bool = False
     anneal_clip: bool = False
+    # Not a hyper-parameter: the PPO loss runs the encoders over chunks of this many samples,
+    # recomputing their activations in the backward pass (0: all at once). Same values; faster
+    # where memory bandwidth is scarce (CPUs), see models.policy.apply_in_chunks.
+    encoder_chunk: int = 0
 
     def __post_init__(self):
+        if self.encoder_chunk and (self.num_envs // self.num_minibatches * self.num_steps) % self.encoder_chunk:
+            raise ValueError(f"encoder_chunk ({self.encoder_chunk}) must divide a minibatch's "
+                             f"{self.num_steps} x {self.num_envs // self.num_minibatches} samples")
         if self.num_envs % self.num_minibatches:
             raise ValueError(
                 f"num_envs ({self.num_envs}) must be divisible by num_minibatches ({self.num_minibatches}): "
@@ -172,10 +179,12 @@ def make_train(ppo: PPOConfig, env: AVNavEnv, env_params, policy: ActorCritic) -
         """1 at the first update, falling linearly towards 0 at ``num_updates`` (Table 4: unused)."""
         return 1.0 - runner.update.astype(jnp.float32) / ppo.num_updates
 
-    def apply(params, hp: Hyperparams, hidden, xs):
+    def apply(params, hp: Hyperparams, hidden, xs, chunk: int = 0):
         """The policy on (hidden f32[E,H], (obs [T,E,...], first bool[T,E])); a switch policy's
-        branch is ``hp.fusion_index``."""
+        branch is ``hp.fusion_index``; ``chunk``: run the encoders in chunks (``apply_in_chunks``)."""
         index = {"fusion_index": hp.fusion_index} if cfg.switch else {}
+        if chunk:
+            return apply_in_chunks(policy, {"params": params}, hidden, xs, chunk, **index)
         return policy.apply({"params": params}, hidden, xs, **index)
 
     def init(key, hparams: Hyperparams | None = None) -> RunnerState:
@@ -222,7 +231,7 @@ def make_train(ppo: PPOConfig, env: AVNavEnv, env_params, policy: ActorCritic) -
         return env_state, obs, first, hidden, key, traj
 
     def loss_fn(params, hidden0, traj: Transition, adv, targets, clip_eps, hp: Hyperparams):
-        _, logits, value = apply(params, hp, hidden0, (traj.obs, traj.first))
+        _, logits, value = apply(params, hp, hidden0, (traj.obs, traj.first), ppo.encoder_chunk)
         logp_all = jax.nn.log_softmax(logits)
         log_prob = jnp.take_along_axis(logp_all, traj.action[..., None], axis=-1)[..., 0]
         ratio = jnp.exp(log_prob - traj.log_prob)

@@ -16,6 +16,7 @@ from fsaavn_jax.models.policy import (
     ENV_AUDIO_SHAPES,
     ActorCritic,
     PolicyConfig,
+    apply_in_chunks,
     count_params,
     dummy_obs,
     init_policy,
@@ -335,3 +336,33 @@ def test_lapack_free_orthogonal_initializer():
         np.testing.assert_allclose(gram, 4.0 * np.eye(small), atol=4e-5)
         # Haar entries: mean 0, variance scale^2 / max(rows, cols)
         assert abs(w.var() * max(shape) / 4.0 - 1) < 0.05 + 3 / np.sqrt(w.size)
+
+
+# --- encoders in chunks ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("fusion, modality", [("fsa", "depth"), ("concat", "rgb"), ("em", "blind")])
+def test_apply_in_chunks_equals_apply_values_and_grads(fusion, modality):
+    cfg = PolicyConfig(fusion=fusion, modality=modality, visual_shape=(64, 64), hidden_size=32,
+                       audio_shape=ENV_AUDIO_SHAPES["mp3d"])
+    policy = ActorCritic(cfg)
+    variables = init_policy(policy, key(), 3)
+    rng = np.random.default_rng(5)
+    obs = {k: jnp.asarray(rng.uniform(0, 255 if v.dtype == jnp.uint8 else 1, v.shape), v.dtype)
+           for k, v in dummy_obs(cfg, 4, 3).items()}
+    done = jnp.asarray(rng.uniform(size=(4, 3)) < 0.3)
+    hidden = jnp.asarray(rng.normal(size=(3, 32)), jnp.float32)
+
+    def loss(run):
+        def f(v):
+            h, logits, value = run(v)
+            return jnp.sum(logits ** 2) + jnp.sum(value) + jnp.sum(h), (h, logits, value)
+        return jax.jit(jax.grad(f, has_aux=True))(variables)
+
+    g_ref, out_ref = loss(lambda v: policy.apply(v, hidden, (obs, done)))
+    g_chk, out_chk = loss(lambda v: apply_in_chunks(policy, v, hidden, (obs, done), chunk=4))
+    for a, b in zip(out_chk, out_ref):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    for a, b in zip(jax.tree_util.tree_leaves(g_chk), jax.tree_util.tree_leaves(g_ref)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    with pytest.raises(ValueError, match="must divide"):
+        apply_in_chunks(policy, variables, hidden, (obs, done), chunk=5)

@@ -188,7 +188,11 @@ class ActorCritic(nn.Module):
 
     def __call__(self, hidden: jax.Array, xs: tuple[Any, jax.Array], fusion_index: jax.Array | None = None):
         obs, done = xs
-        emb = self.embed(obs, fusion_index)  # f32[T,B,F]
+        return self.recurrent(hidden, self.embed(obs, fusion_index), done)
+
+    def recurrent(self, hidden: jax.Array, emb: jax.Array, done: jax.Array):
+        """GRU and heads on fused features: (hidden f32[B,H], emb f32[T,B,F], done bool[T,B]) ->
+        (hidden f32[B,H], logits f32[T,B,A], value f32[T,B])."""
         hidden, states = self.gru(hidden, (emb, done))  # f32[B,H], f32[T,B,H]
         logits = self.actor(states)
         value = self.critic(states)[..., 0]
@@ -218,6 +222,28 @@ def make_policy(
     else:
         audio_shape = tuple(env)
     return ActorCritic(PolicyConfig(fusion, encoder, modality, audio_shape, **kwargs))
+
+
+def apply_in_chunks(policy: ActorCritic, variables, hidden: jax.Array, xs: tuple[Any, jax.Array],
+                    chunk: int, **index):
+    """``policy.apply(variables, hidden, xs, **index)`` with the encoders and fusion run over
+    chunks of ``chunk`` samples in a loop, each chunk's activations recomputed in the backward
+    pass (``jax.checkpoint``) instead of stored. Same values and gradients (up to float rounding).
+
+    xs: (obs [T,B,...], done bool[T,B]); ``chunk`` must divide T*B. Why: at the PPO minibatch
+    (150 x 5 samples) the encoders' activations and im2col patches are about 7 MB per sample, so
+    the backward pass streams gigabytes through a CPU's few GB/s of memory bandwidth; a chunk's
+    fit in cache, which saves more time than the forward pass recomputed costs
+    (experiments/roofline.py, docs/benchmarks.md).
+    """
+    obs, done = xs
+    t, b = done.shape
+    if (t * b) % chunk:
+        raise ValueError(f"the encoder chunk ({chunk}) must divide the {t} x {b} samples")
+    chunks = jax.tree_util.tree_map(lambda x: x.reshape((-1, chunk) + x.shape[2:]), obs)
+    embed = jax.checkpoint(lambda o: policy.apply(variables, o, method=ActorCritic.embed, **index))
+    emb = jax.lax.map(embed, chunks)  # f32[T*B/chunk, chunk, F]
+    return policy.apply(variables, hidden, emb.reshape(t, b, -1), done, method=ActorCritic.recurrent)
 
 
 def dummy_obs(config: PolicyConfig, t: int = 1, b: int = 1) -> dict[str, jax.Array]:
