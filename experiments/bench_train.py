@@ -12,6 +12,7 @@ update's time.
     python experiments/bench_train.py --envs 5 --steps 150 --repeats 3 --fusion concat
     python experiments/bench_train.py --envs 16 64 --host-devices 2   # data parallel over 2 cores
     python experiments/bench_train.py --envs 5 --scenes builtin       # placeholder audio, text maps
+    python experiments/bench_train.py --envs 5 --encoder-chunk 0 50   # encoders in chunks, A/B
 
 It runs unchanged on a GPU, where the absolute rate is the figure that counts.
 """
@@ -19,6 +20,7 @@ It runs unchanged on a GPU, where the absolute rate is the figure that counts.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import resource
 import statistics
@@ -34,7 +36,7 @@ import jax
 
 from fsaavn_jax.audio.tap_bank import procedural_audio_bank
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
-from fsaavn_jax.models.policy import ActorCritic
+from fsaavn_jax.models.policy import ActorCritic, apply_in_chunks
 from fsaavn_jax.ppo import PPOConfig, make_train, policy_config_for, shard_runner
 from fsaavn_jax.scenes import SceneBank, builtin_scenes
 
@@ -68,6 +70,8 @@ def main():
                     help="procedural: the Replica-like train scenes with rendered binaural audio (what training "
                          "uses); builtin: the text maps with placeholder audio (the session-1 figures)")
     ap.add_argument("--num-scenes", type=int, default=None, help="procedural scenes to load (default: all 9)")
+    ap.add_argument("--encoder-chunk", type=int, nargs="+", default=[0],
+                    help="PPOConfig.encoder_chunk values to compare in the same run (0: encoders in one pass)")
     args = ap.parse_args()
 
     if args.scenes == "builtin":
@@ -78,8 +82,8 @@ def main():
     env = AVNavEnv(bank, EnvConfig(modality=args.modality, reward="soundspaces"))
     params = env.default_params.replace(audio=audio)
     policy = ActorCritic(policy_config_for(env, fusion=args.fusion, hidden_size=args.hidden))
-    for n in args.envs:
-        ppo = PPOConfig(num_envs=n, num_steps=args.steps, num_updates=1000)
+    for n, chunk in itertools.product(args.envs, args.encoder_chunk):
+        ppo = PPOConfig(num_envs=n, num_steps=args.steps, num_updates=1000, encoder_chunk=chunk)
         trainer = make_train(ppo, env, params, policy)
         runner = jax.jit(trainer.init)(jax.random.PRNGKey(0))
         if jax.device_count() > 1:
@@ -92,19 +96,24 @@ def main():
         update_s, (runner, _) = timed(compiled, runner, repeats=args.repeats)
 
         # The model-only bound on the same data: a batched forward over the rollout plus the
-        # epochs' forward+backward passes.
+        # epochs' forward+backward passes (the encoders chunked as the loss runs them).
         *_, traj = jax.jit(trainer.rollout)(runner)
         p = runner.train_state.params
         h0 = runner.hidden
 
+        def apply(p, h0, traj, chunk=0):
+            if chunk:
+                return apply_in_chunks(policy, {"params": p}, h0, (traj.obs, traj.first), chunk)
+            return policy.apply({"params": p}, h0, (traj.obs, traj.first))
+
         def loss(p, h0, traj):
-            _, logits, value = policy.apply({"params": p}, h0, (traj.obs, traj.first))
+            _, logits, value = apply(p, h0, traj, chunk)
             return jax.nn.log_softmax(logits).mean() + value.mean()
 
         # The rollout is an argument, not a closure: captured arrays would become constants.
         @jax.jit
         def model_only(p, h0, traj):
-            fwd = policy.apply({"params": p}, h0, (traj.obs, traj.first))[2].sum()
+            fwd = apply(p, h0, traj)[2].sum()
 
             # Each epoch's gradient feeds the next epoch's parameters, as in training, so that XLA
             # cannot merge the identical passes into one.
@@ -126,6 +135,7 @@ def main():
             "image_size": args.image_size,
             "hidden": args.hidden,
             "scenes": args.scenes,
+            "encoder_chunk": chunk,
             "env_steps_per_s": round(steps / update_s, 1),
             "update_s": round(update_s, 2),
             "model_bound_steps_per_s": round(steps / bound_s, 1),
