@@ -60,8 +60,8 @@ class PPOConfig:
     anneal_lr: bool = False
     anneal_clip: bool = False
     # Not a hyper-parameter: the PPO loss runs the encoders over chunks of this many samples,
-    # recomputing their activations in the backward pass (0: all at once). Same values; faster
-    # where memory bandwidth is scarce (CPUs), see models.policy.apply_in_chunks.
+    # recomputing their activations in the backward pass (0: all at once). Same values, less
+    # memory, one more forward pass of the encoders (models.policy.apply_in_chunks).
     encoder_chunk: int = 0
 
     def __post_init__(self):

@@ -123,6 +123,9 @@ class TrainConfig:
     gae_lambda: float = _field(0.95, "GAE lambda (the paper's tau)")
     anneal_lr: bool = _field(False, "linear learning-rate decay (off in Table 4)")
     anneal_clip: bool = _field(False, "linear clip decay (off in Table 4)")
+    encoder_chunk: int = _field(0, "run the encoders of the PPO loss over chunks of this many samples, recomputing "
+                                "their activations in the backward pass: less memory (e.g. for ViT encoders), one "
+                                "more forward pass; 0: the whole minibatch at once")
     image_size: int | None = _field(None, "side of the egocentric views (paper: 128)")
     hidden_size: int | None = _field(None, "GRU and encoder width (paper: 512)")
     p_move: float = _field(0.3, "probability that the target moves after a non-STOP action")
@@ -274,7 +277,7 @@ def ppo_config(config: TrainConfig) -> PPOConfig:
         update_epochs=config.update_epochs, num_minibatches=config.num_minibatches, gamma=config.gamma,
         gae_lambda=config.gae_lambda, clip_eps=config.clip_eps, vf_coef=config.vf_coef,
         ent_coef=config.ent_coef, lr=config.lr, max_grad_norm=config.max_grad_norm,
-        anneal_lr=config.anneal_lr, anneal_clip=config.anneal_clip,
+        anneal_lr=config.anneal_lr, anneal_clip=config.anneal_clip, encoder_chunk=config.encoder_chunk,
     )
 
 

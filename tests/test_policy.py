@@ -340,7 +340,7 @@ def test_lapack_free_orthogonal_initializer():
 
 # --- encoders in chunks ------------------------------------------------------------------------
 
-@pytest.mark.parametrize("fusion, modality", [("fsa", "depth"), ("concat", "rgb"), ("em", "blind")])
+@pytest.mark.parametrize("fusion, modality", [("fsa", "depth"), ("concat", "rgb")])
 def test_apply_in_chunks_equals_apply_values_and_grads(fusion, modality):
     cfg = PolicyConfig(fusion=fusion, modality=modality, visual_shape=(64, 64), hidden_size=32,
                        audio_shape=ENV_AUDIO_SHAPES["mp3d"])

@@ -71,6 +71,12 @@ def test_replaying_the_rollout_reproduces_its_logits_and_values(tiny):
     assert not np.allclose(value_noreset, traj.value, atol=1e-5)
 
 
+def test_encoder_chunk_must_divide_the_minibatch():
+    PPOConfig(num_envs=4, num_steps=24, num_minibatches=2, encoder_chunk=12)  # 2 envs x 24 steps
+    with pytest.raises(ValueError, match="encoder_chunk"):
+        PPOConfig(num_envs=4, num_steps=24, num_minibatches=2, encoder_chunk=10)
+
+
 def test_minibatches_must_hold_whole_environments():
     with pytest.raises(ValueError, match="divisible"):
         PPOConfig(num_envs=5, num_minibatches=2)

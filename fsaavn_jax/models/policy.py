@@ -230,11 +230,12 @@ def apply_in_chunks(policy: ActorCritic, variables, hidden: jax.Array, xs: tuple
     chunks of ``chunk`` samples in a loop, each chunk's activations recomputed in the backward
     pass (``jax.checkpoint``) instead of stored. Same values and gradients (up to float rounding).
 
-    xs: (obs [T,B,...], done bool[T,B]); ``chunk`` must divide T*B. Why: at the PPO minibatch
-    (150 x 5 samples) the encoders' activations and im2col patches are about 7 MB per sample, so
-    the backward pass streams gigabytes through a CPU's few GB/s of memory bandwidth; a chunk's
-    fit in cache, which saves more time than the forward pass recomputed costs
-    (experiments/roofline.py, docs/benchmarks.md).
+    xs: (obs [T,B,...], done bool[T,B]); ``chunk`` must divide T*B. Why: it bounds the memory
+    of a backward pass to one chunk's activations (the encoders' activations and im2col patches
+    are about 7 MB per sample at the paper's sizes, 5 GB for a 150 x 5 minibatch, and far more
+    with the ViT, whose backward pass at 640 samples did not fit in 24 GB), at the price of a
+    second forward pass of the encoders: on the 2-core development CPU training was 23-32 %
+    slower with chunks of 25-50 samples (docs/benchmarks.md).
     """
     obs, done = xs
     t, b = done.shape
