@@ -1,0 +1,162 @@
+"""What bounds the training rate on this machine: measured peaks against the paper network's cost.
+
+It measures, in one run, and prints one JSON line each:
+
+- ``peak``: the best f32 matmul rate XLA reaches here (GFLOP/s, median of timed calls, over a few
+  shapes of the network's own products) and the streaming memory rate of an elementwise pass
+  (GB/s, bytes read + written);
+- ``network``: XLA's own count (``cost_analysis``) of the FLOPs and bytes of one forward and one
+  forward+backward pass of the paper network per sample (150 steps x 5 envs), and the measured
+  time of each;
+- ``components``: forward+backward ms of the encoders and the GRU at those shapes, each with its
+  alternative implementation in the same run (channel-major vs NHWC im2col convs, the GRU's
+  hand-written backward vs JAX's through the scan);
+- ``audio``: ms per rendered spectrogram observation (Replica-like training scenes, as the
+  environment renders them), unless ``--no-audio``;
+- ``bound``: env-steps/s under Table 4's schedule (a forward per step in the rollout, then
+  ``epochs`` forward+backward passes per sample): if every FLOP ran at the matmul peak
+  (``compute``), if only the bytes counted (``memory``), if the two never overlap
+  (``sequential``), and each of those with the rendered audio's cost per step added.
+
+    python experiments/roofline.py
+    python experiments/roofline.py --no-audio --repeats 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+
+from fsaavn_jax.models.encoders import CNNEncoder, audio_cnn_layers, visual_cnn_layers
+from fsaavn_jax.models.gru import ScannedGRU
+from fsaavn_jax.models.policy import dummy_obs, init_policy, make_policy
+
+
+def median_s(fn, args, repeats):
+    jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def cost(fn, args):
+    """(FLOPs, bytes accessed) of the compiled ``fn`` by XLA's cost analysis."""
+    analysis = jax.jit(fn).lower(*args).compile().cost_analysis()
+    analysis = analysis[0] if isinstance(analysis, (list, tuple)) else analysis
+    return float(analysis["flops"]), float(analysis["bytes accessed"])
+
+
+def peaks(repeats):
+    key = jax.random.PRNGKey(0)
+    rates = {}
+    # The network's largest products: conv1 patches @ kernel, GRU input projection, a square one.
+    for m, k, n in [(147_000, 512, 64), (750, 1024, 1536), (2048, 2048, 2048)]:
+        a, b = jax.random.normal(key, (m, k)), jax.random.normal(key, (k, n))
+        rates[f"{m}x{k}x{n}"] = 2 * m * k * n / median_s(jax.jit(jnp.matmul), (a, b), repeats) / 1e9
+    x = jax.random.normal(key, (64 * 2**20,))  # 256 MB
+    stream = 2 * x.nbytes / median_s(jax.jit(lambda v: v * 2.0 + 1.0), (x,), repeats) / 1e9
+    return max(rates.values()), rates, stream
+
+
+def network(steps, envs, repeats):
+    policy = make_policy()
+    key = jax.random.PRNGKey(0)
+    variables = init_policy(policy, key, envs)
+    obs = {k: jax.random.uniform(key, v.shape) for k, v in dummy_obs(policy.config, steps, envs).items()}
+    hidden = policy.initialize_carry(envs)
+    first = jnp.zeros((steps, envs), bool)
+
+    def forward(v):
+        return policy.apply(v, hidden, (obs, first))
+
+    def loss(v):
+        _, logits, value = forward(v)
+        return logits.sum() + value.sum()
+
+    backward = jax.grad(loss)
+    n = steps * envs
+    out = {"samples": n}
+    for name, fn in (("fwd", forward), ("fwd_bwd", backward)):
+        flops, nbytes = cost(fn, (variables,))
+        out[f"{name}_MFLOP_per_sample"] = flops / n / 1e6
+        out[f"{name}_MB_per_sample"] = nbytes / n / 1e6
+        out[f"{name}_ms"] = 1e3 * median_s(jax.jit(fn), (variables,), repeats)
+    return out
+
+
+def components(steps, envs, repeats):
+    key = jax.random.PRNGKey(1)
+    n = steps * envs
+    out = {}
+    for name, layers, shape in (("visual", visual_cnn_layers(128, 128), (n, 128, 128, 1)),
+                                ("audio", audio_cnn_layers(65, 69), (n, 65, 69, 2))):
+        x = jax.random.uniform(key, shape)
+        for cf in (True, False):
+            enc = CNNEncoder(kernels=layers[0], strides=layers[1], channels_first=cf)
+            params = enc.init(key, x[:1])
+            grad = jax.jit(jax.grad(lambda p, x: enc.apply(p, x).sum()))
+            out[f"{name}_cnn_{'cnhw' if cf else 'nhwc'}_fwd_bwd_ms"] = 1e3 * median_s(grad, (params, x), repeats)
+    x = jax.random.normal(key, (steps, envs, 1024))
+    first = jnp.zeros((steps, envs), bool).at[::37].set(True)
+    h0 = jnp.zeros((envs, 512))
+    for custom in (True, False):
+        gru = ScannedGRU(512, custom_vjp=custom)
+        params = gru.init(key, h0, (x, first))
+        grad = jax.jit(jax.grad(lambda p, x: gru.apply(p, h0, (x, first))[1].sum(), argnums=(0, 1)))
+        out[f"gru_{'hand_vjp' if custom else 'scan_autodiff'}_fwd_bwd_ms"] = 1e3 * median_s(grad, (params, x), repeats)
+    return out
+
+
+def audio_ms(repeats):
+    from bench_audio import bench_render
+    from fsaavn_jax.audio.tap_bank import procedural_audio_bank
+
+    bank, taps = procedural_audio_bank("replica", "train", "telephone", image_size=32)
+    return bench_render(bank, taps, 16, repeats)[0]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--steps", type=int, default=150, help="rollout length (paper: 150)")
+    ap.add_argument("--envs", type=int, default=5, help="environments (paper: 5 on Replica)")
+    ap.add_argument("--epochs", type=int, default=4, help="PPO epochs (paper: 4)")
+    ap.add_argument("--repeats", type=int, default=5, help="timed calls per figure; medians are printed")
+    ap.add_argument("--no-audio", action="store_true", help="skip the rendered-audio measurement")
+    args = ap.parse_args()
+    r = lambda v: round(v, 2)  # noqa: E731
+
+    peak, rates, stream = peaks(args.repeats)
+    print(json.dumps({"bench": "peak", "matmul_GFLOPs": r(peak), "by_shape": {k: r(v) for k, v in rates.items()},
+                      "stream_GBs": r(stream), "backend": jax.default_backend()}), flush=True)
+    net = network(args.steps, args.envs, args.repeats)
+    print(json.dumps({"bench": "network", **{k: r(v) for k, v in net.items()}}), flush=True)
+    print(json.dumps({"bench": "components", **{k: r(v) for k, v in components(args.steps, args.envs,
+                                                                                args.repeats).items()}}), flush=True)
+    per_step_flops = 1e6 * (net["fwd_MFLOP_per_sample"] + args.epochs * net["fwd_bwd_MFLOP_per_sample"])
+    per_step_bytes = 1e6 * (net["fwd_MB_per_sample"] + args.epochs * net["fwd_bwd_MB_per_sample"])
+    measured_s = 1e-3 * (net["fwd_ms"] + args.epochs * net["fwd_bwd_ms"]) / net["samples"]
+    t_compute, t_memory = per_step_flops / (peak * 1e9), per_step_bytes / (stream * 1e9)
+    bound = {"compute": 1 / t_compute, "memory": 1 / t_memory, "sequential": 1 / (t_compute + t_memory),
+             "measured_network": 1 / measured_s}
+    if not args.no_audio:
+        ms = audio_ms(args.repeats)
+        print(json.dumps({"bench": "audio", "ms_per_obs": r(ms), "batch": 16}), flush=True)
+        extra = 1e-3 * ms
+        bound.update({"compute_with_audio": 1 / (max(t_compute, t_memory) + extra),
+                      "sequential_with_audio": 1 / (t_compute + t_memory + extra),
+                      "measured_network_with_audio": 1 / (measured_s + extra)})
+    print(json.dumps({"bench": "bound", "unit": "env-steps/s", "epochs": args.epochs,
+                      "MFLOP_per_step": r(per_step_flops / 1e6), "MB_per_step": r(per_step_bytes / 1e6),
+                      **{k: r(v) for k, v in bound.items()}}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
