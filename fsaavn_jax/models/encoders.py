@@ -144,8 +144,9 @@ def im2col_conv_cnhw(x: jax.Array, kernel: jax.Array, stride: int, space_to_dept
     long axis contiguous, and y = kmat^T @ patches. Why: the weight gradient contracts over the
     long N*Ho*Wo axis, and XLA's CPU matmul runs that contraction at 29 GFLOP/s when the long
     axis is the rows of the (row-major) patch matrix but at 65 GFLOP/s when it is the columns
-    (measured on the 2-core development machine; docs/benchmarks.md). The 4x4/2 layer, the
-    visual CNN's most expensive, trains 1.4x faster this way.
+    (isolated products on the 2-core development machine). In one A/B run the 4x4/2 layer's
+    forward+backward at 750 samples took 626 ms instead of 879; the whole visual CNN is about 7 %
+    faster (experiments/roofline.py, docs/benchmarks.md).
     """
     k, _, c, f = kernel.shape
     _, n, h, w = x.shape
