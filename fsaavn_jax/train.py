@@ -138,7 +138,8 @@ class TrainConfig:
     resume: str | None = _field(None, "continue the run in this directory from its newest checkpoint, "
                                 "with its saved config (other flags are ignored, except --num-updates to extend it)")
     seed: int = _field(0, "random seed (of the first seed when --num-seeds > 1)")
-    num_seeds: int = _field(1, "seeds seed, seed+1, ... trained together, vmapped in one program")
+    num_seeds: int = _field(1, "seeds seed, seed+1, ... trained together, vmapped in one program",
+                            aliases=("--seeds",))
     sweep: tuple[str, ...] = _field((), "FIELD=V1,V2,...: train every combination of the values given (repeat the "
                                     "flag for more fields), --num-seeds seeds each, in one program; one run "
                                     "directory per variant under the run directory, listed in its sweep.json. "
@@ -354,17 +355,17 @@ def parse_args(argv=None) -> TrainConfig:
     ap = argparse.ArgumentParser(prog="python -m fsaavn_jax.train", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     for f in dataclasses.fields(TrainConfig):
-        flag = "--" + f.name.replace("_", "-")
+        flags = ["--" + f.name.replace("_", "-"), *f.metadata.get("aliases", ())]
         kind = f.type if isinstance(f.type, type) else str(f.type)
         if f.metadata.get("repeat"):
-            ap.add_argument(flag, action="append", default=[], metavar=f.metadata.get("metavar"),
+            ap.add_argument(*flags, action="append", default=[], metavar=f.metadata.get("metavar"),
                             help=f.metadata["help"] + " (repeatable)")
             continue
         if f.default is False or f.default is True:
-            ap.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default, help=f.metadata["help"])
+            ap.add_argument(*flags, action=argparse.BooleanOptionalAction, default=f.default, help=f.metadata["help"])
             continue
         caster = int if "int" in str(kind) else float if "float" in str(kind) else str
-        ap.add_argument(flag, type=caster, default=f.default, choices=f.metadata.get("choices"),
+        ap.add_argument(*flags, type=caster, default=f.default, choices=f.metadata.get("choices"),
                         help=f.metadata["help"] + (f" (default: {f.default})" if f.default is not None else ""))
     config = TrainConfig(**vars(ap.parse_args(argv)))
     try:

@@ -28,6 +28,7 @@ def test_presets_and_overrides_resolve():
     assert over.num_envs == 7 and over.num_updates == 10  # ceil(10000 / (7 * 150))
     assert over.fusion == "concat"
     assert parse_args(["--anneal-lr"]).anneal_lr is True
+    assert parse_args(["--seeds", "3"]).num_seeds == 3 == parse_args(["--num-seeds", "3"]).num_seeds
     with pytest.raises(SystemExit):
         parse_args(["--fusion", "nope"])
 
