@@ -23,8 +23,9 @@ program). The run directory then holds ``sweep.json`` and one ordinary run direc
 
 Several devices (GPUs, or CPU cores with ``XLA_FLAGS=--xla_force_host_platform_device_count=2``)
 are used for data parallelism when the number of environments splits evenly over them; see
-``ppo.shard_runner``. Multi-host runs call ``jax.distributed.initialize()`` first on every host and
-then see all hosts' devices in ``jax.devices()`` (not tested here: this machine has one host).
+``ppo.shard_runner``. Multi-host runs: docs/training.md lists what a launcher adds around
+``ppo.make_train`` (``jax.distributed.initialize()``, gathered metrics, process-0 logging); this
+host loop is single-process, and multi-host was not tested (this machine has one host).
 
 Scenes and audio (``build_env``):
 
