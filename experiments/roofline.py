@@ -26,25 +26,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 
 import jax
 import jax.numpy as jnp
 
+from bench_audio import bench_render, median_ms
+from fsaavn_jax.audio.tap_bank import procedural_audio_bank
 from fsaavn_jax.models.encoders import CNNEncoder, audio_cnn_layers, visual_cnn_layers
 from fsaavn_jax.models.gru import ScannedGRU
 from fsaavn_jax.models.policy import dummy_obs, init_policy, make_policy
 
 
 def median_s(fn, args, repeats):
-    jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return 1e-3 * median_ms(fn, args, repeats)
 
 
 def cost(fn, args):
@@ -116,9 +110,6 @@ def components(steps, envs, repeats):
 
 
 def audio_ms(repeats):
-    from bench_audio import bench_render
-    from fsaavn_jax.audio.tap_bank import procedural_audio_bank
-
     bank, taps = procedural_audio_bank("replica", "train", "telephone", image_size=32)
     return bench_render(bank, taps, 16, repeats)[0]
 
