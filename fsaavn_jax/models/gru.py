@@ -43,20 +43,27 @@ def _gates(gi_t, gh_t, h):
     return (1.0 - z) * n + z * h, (r, z, n, h_n)
 
 
+def _scan(gi, done, h0, w_hh, b_hh):
+    """The forward recurrence -> (h_T, (hs, h_prev, gates)): every step's output, its input state
+    after the episode reset, and its gates (r, z, n, h_n), each f32[T,B,H]."""
+
+    def step(h, inp):
+        gi_t, done_t = inp
+        h = jnp.where(done_t[:, None], jnp.zeros_like(h), h)  # reset BEFORE step t
+        h_new, gates = _gates(gi_t, h @ w_hh + b_hh, h)
+        return h_new, (h_new, h, gates)
+
+    return jax.lax.scan(step, h0, (gi, done))
+
+
 def gru_recurrence_scan(gi, done, h0, w_hh, b_hh):
     """The recurrence, differentiated by JAX through ``lax.scan`` (the reference for the VJP below).
 
     gi f32[T,B,3H] (input projections x @ w_ih + b_ih), done bool[T,B], h0 f32[B,H],
     w_hh f32[H,3H], b_hh f32[3H] -> (h_T f32[B,H], hs f32[T,B,H]).
     """
-
-    def step(h, inp):
-        gi_t, done_t = inp
-        h = jnp.where(done_t[:, None], jnp.zeros_like(h), h)  # reset BEFORE step t
-        h, _ = _gates(gi_t, h @ w_hh + b_hh, h)
-        return h, h
-
-    return jax.lax.scan(step, h0, (gi, done))
+    h_last, (hs, _, _) = _scan(gi, done, h0, w_hh, b_hh)
+    return h_last, hs
 
 
 @jax.custom_vjp
@@ -66,20 +73,14 @@ def gru_recurrence(gi, done, h0, w_hh, b_hh):
     Why: differentiated through ``lax.scan``, the weight gradient ``dw_hh += h_t^T @ dgh_t`` is
     accumulated inside the reverse scan, so every one of the T steps reads and writes the whole
     f32[H,3H] accumulator (3 MB at H=512: 0.9 GB of memory traffic per 150-step pass, on a CPU
-    with about 6 GB/s). Here the reverse scan carries only dh f32[B,H] and emits each step's
+    with about 5 GB/s). Here the reverse scan carries only dh f32[B,H] and emits each step's
     dgh_t; the weight gradient is then one matmul over all T*B steps.
     """
     return gru_recurrence_scan(gi, done, h0, w_hh, b_hh)
 
 
 def _gru_fwd(gi, done, h0, w_hh, b_hh):
-    def step(h, inp):
-        gi_t, done_t = inp
-        h = jnp.where(done_t[:, None], jnp.zeros_like(h), h)
-        h_new, gates = _gates(gi_t, h @ w_hh + b_hh, h)
-        return h_new, (h_new, h, gates)
-
-    h_last, (hs, h_prev, gates) = jax.lax.scan(step, h0, (gi, done))
+    h_last, (hs, h_prev, gates) = _scan(gi, done, h0, w_hh, b_hh)
     return (h_last, hs), (done, h_prev, gates, w_hh)
 
 
