@@ -62,6 +62,12 @@ def resolve_conv_impl(impl: str = "auto") -> str:
     return impl
 
 
+def uses_channels_first(impl: str = "auto", channels_first: bool | None = None) -> bool:
+    """Whether a :class:`CNNEncoder` with these settings runs channel-major: by default when its
+    convs are im2col. Its conv outputs (e.g. captured intermediates) are then f32[C,B,H,W]."""
+    return resolve_conv_impl(impl) == "im2col" if channels_first is None else channels_first
+
+
 def conv_output_dim(size: int, kernel: int, stride: int) -> int:
     """Output side of a VALID conv (SoundSpaces ``conv_output_dim`` with padding 0, dilation 1)."""
     return (size - kernel) // stride + 1
@@ -233,8 +239,7 @@ class CNNEncoder(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         n = len(self.channels)
-        cf = self.channels_first
-        cf = resolve_conv_impl(self.impl) == "im2col" if cf is None else cf
+        cf = uses_channels_first(self.impl, self.channels_first)
         if cf:
             x = jnp.moveaxis(x, -1, 0)  # f32[C,B,H,W]
         for i, (k, s, c) in enumerate(zip(self.kernels, self.strides, self.channels)):
