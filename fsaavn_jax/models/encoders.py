@@ -111,6 +111,39 @@ def _patch_layout(kernel: jax.Array, stride: int, space_to_depth: bool):
     return kernel.reshape(k * k * c, f), None
 
 
+def _patches(x: jax.Array, kernel: jax.Array, stride: int, space_to_depth: bool, channels_first: bool):
+    """(patches, kmat, (ho, wo)): the im2col patch matrix of x f32[N,H,W,C] as f32[N,Ho,Wo,k*k*C],
+    or of x f32[C,N,H,W] (``channels_first``) as f32[k*k*C,N,Ho,Wo], with the kernel matrix
+    f32[k*k*C,F] whose rows are in the same order (:func:`_patch_layout`)."""
+    k = kernel.shape[0]
+    h_axis = 2 if channels_first else 1  # W is the next axis; channels are axis 0 or -1
+    c_axis = 0 if channels_first else -1
+    h, w = x.shape[h_axis], x.shape[h_axis + 1]
+    ho, wo = conv_output_dim(h, k, stride), conv_output_dim(w, k, stride)
+    s = stride
+
+    def window(v, i, j, step):  # the Ho x Wo grid starting at row i, column j, every step-th
+        v = lax.slice_in_dim(v, i, i + step * (ho - 1) + 1, step, axis=h_axis)
+        return lax.slice_in_dim(v, j, j + step * (wo - 1) + 1, step, axis=h_axis + 1)
+
+    kmat, kb = _patch_layout(kernel, stride, space_to_depth)
+    if kb is not None:
+        hb, wb = ho - 1 + kb, wo - 1 + kb  # blocks needed (covers exactly the rows/cols used)
+        if channels_first:
+            c, n = x.shape[:2]
+            xb = x[:, :, : hb * s, : wb * s].reshape(c, n, hb, s, wb, s)
+            xb = xb.transpose(3, 5, 0, 1, 2, 4).reshape(s * s * c, n, hb, wb)  # (i', j', c) rows
+        else:
+            n, c = x.shape[0], x.shape[-1]
+            xb = x[:, : hb * s, : wb * s, :].reshape(n, hb, s, wb, s, c)
+            xb = xb.transpose(0, 1, 3, 2, 4, 5).reshape(n, hb, wb, s * s * c)  # (i', j', c) inner
+        parts = [window(xb, a, b, 1) for a in range(kb) for b in range(kb)]
+    else:
+        parts = [window(x, i, j, s) for i in range(k) for j in range(k)]
+    patches = parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=c_axis)
+    return patches, kmat, (ho, wo)
+
+
 def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int, space_to_depth: bool = True) -> jax.Array:
     """VALID conv as patches @ kernel. x f32[N,H,W,C], kernel f32[k,k,C,F] -> f32[N,Ho,Wo,F].
 
@@ -123,23 +156,7 @@ def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int, space_to_depth: bo
     the same patch matrix with its columns permuted, and the kernel is permuted to match. Same
     values and FLOPs, far fewer ops for XLA to compile.
     """
-    k, _, c, f = kernel.shape
-    n, h, w, _ = x.shape
-    ho, wo = conv_output_dim(h, k, stride), conv_output_dim(w, k, stride)
-    s = stride
-    kmat, kb = _patch_layout(kernel, stride, space_to_depth)
-    if kb is not None:
-        hb, wb = ho - 1 + kb, wo - 1 + kb  # blocks needed (covers exactly the rows/cols used)
-        xb = x[:, : hb * s, : wb * s, :].reshape(n, hb, s, wb, s, c)
-        xb = xb.transpose(0, 1, 3, 2, 4, 5).reshape(n, hb, wb, s * s * c)  # (i', j', c) inner
-        parts = [xb[:, a : a + ho, b : b + wo, :] for a in range(kb) for b in range(kb)]
-    else:
-        parts = [
-            lax.slice(x, (0, i, j, 0), (n, i + s * (ho - 1) + 1, j + s * (wo - 1) + 1, c), (1, s, s, 1))
-            for i in range(k)
-            for j in range(k)
-        ]
-    patches = parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=-1)
+    patches, kmat, _ = _patches(x, kernel, stride, space_to_depth, channels_first=False)
     return patches @ kmat
 
 
@@ -154,24 +171,9 @@ def im2col_conv_cnhw(x: jax.Array, kernel: jax.Array, stride: int, space_to_dept
     forward+backward at 750 samples took 626 ms instead of 879; the whole visual CNN is about 7 %
     faster (experiments/roofline.py, docs/benchmarks.md).
     """
-    k, _, c, f = kernel.shape
-    _, n, h, w = x.shape
-    ho, wo = conv_output_dim(h, k, stride), conv_output_dim(w, k, stride)
-    s = stride
-    kmat, kb = _patch_layout(kernel, stride, space_to_depth)
-    if kb is not None:
-        hb, wb = ho - 1 + kb, wo - 1 + kb
-        xb = x[:, :, : hb * s, : wb * s].reshape(c, n, hb, s, wb, s)
-        xb = xb.transpose(3, 5, 0, 1, 2, 4).reshape(s * s * c, n, hb, wb)  # rows (i', j', c)
-        parts = [xb[:, :, a : a + ho, b : b + wo] for a in range(kb) for b in range(kb)]
-    else:
-        parts = [
-            lax.slice(x, (0, 0, i, j), (c, n, i + s * (ho - 1) + 1, j + s * (wo - 1) + 1), (1, 1, s, s))
-            for i in range(k)
-            for j in range(k)
-        ]
-    patches = parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=0)
-    y = kmat.T @ patches.reshape(k * k * c, n * ho * wo)
+    patches, kmat, (ho, wo) = _patches(x, kernel, stride, space_to_depth, channels_first=True)
+    f, n = kernel.shape[-1], x.shape[1]
+    y = kmat.T @ patches.reshape(kmat.shape[0], n * ho * wo)
     return y.reshape(f, n, ho, wo)
 
 
