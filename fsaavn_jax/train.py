@@ -107,6 +107,8 @@ class TrainConfig:
     encoder: str = _field("cnn", "encoders: cnn, vit-v, vit, capsule-v, capsule",
                           choices=("cnn", "vit-v", "vit", "capsule-v", "capsule"))
     modality: str = _field("depth", "visual input: depth, rgb, rgbd, blind", choices=("depth", "rgb", "rgbd", "blind"))
+    hearing: str = _field("binaural", "audio input: binaural, or deaf (the spectrogram is all zeros: the vision-only "
+                          "control of docs/results.md)", choices=("binaural", "deaf"))
     reward: str = _field("soundspaces", "reward form: soundspaces (Table 4: distance scale 1.0) or paper "
                          "(section 4: +0.25 per approaching step)", choices=("soundspaces", "paper"))
     num_envs: int | None = _field(None, "parallel environments (paper: 5 replica, 10 mp3d)")
@@ -244,7 +246,7 @@ def build_env(config: TrainConfig, scene_split: str = "train", sound_subset: str
         audio = procedural_tap_bank(procedural, bank, config.split, sound_subset)
         where = (f"{int(bank.scene_mask.sum())} procedural {config.env} {scene_split} scenes, "
                  f"{audio.num_sounds} {config.split}/{sound_subset} sound(s), rendered binaural audio")
-    env = AVNavEnv(bank, EnvConfig(modality=config.modality, reward=config.reward))
+    env = AVNavEnv(bank, EnvConfig(modality=config.modality, reward=config.reward, hearing=config.hearing))
     env_params = env.default_params.replace(max_steps=config.max_episode_steps, p_move=config.p_move,
                                             distance_reward_scale=config.distance_reward_scale, audio=audio)
     return (env, env_params, where, scenes) if with_scenes else (env, env_params, where)

@@ -308,3 +308,29 @@ def test_random_episode_under_jit_no_smoke(mp3d):
     r, done, spec = run(jax.random.PRNGKey(0))
     assert np.all(np.isfinite(r)) and np.all(np.isfinite(spec)) and done.any()
     assert NUM_DRAWS == sample_draws(jax.random.PRNGKey(0)).shape[0]
+
+
+def test_deaf_env_hears_nothing_and_is_otherwise_the_same(replica):
+    """``hearing="deaf"`` (the vision-only control) zeroes the spectrogram and changes nothing else:
+    the same draws and actions give the same states, rewards and views, and the numpy twin agrees."""
+    bank = SceneBank.stack(replica)
+    env = AVNavEnv(bank, EnvConfig(modality="depth", reward="soundspaces"))
+    deaf = AVNavEnv(bank, EnvConfig(modality="depth", reward="soundspaces", hearing="deaf"))
+    params = env.default_params
+    actions = random_actions(np.random.default_rng(3), 60, 4)
+    _, _, (obs, states, rewards, dones, _) = rollout(env, params, jax.random.PRNGKey(5), actions)
+    init_draws, draws, (dobs, dstates, drewards, ddones, _) = rollout(deaf, params, jax.random.PRNGKey(5), actions)
+    assert np.abs(obs["spectrogram"]).max() > 0  # the hearing agent does hear something
+    np.testing.assert_array_equal(dobs["spectrogram"], 0.0)
+    assert dobs["spectrogram"].shape == obs["spectrogram"].shape
+    np.testing.assert_array_equal(dobs["depth"], obs["depth"])
+    for a, b in zip(jax.tree_util.tree_leaves(states), jax.tree_util.tree_leaves(dstates)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(rewards, drewards)
+    np.testing.assert_array_equal(dones, ddones)
+    ref = ReferenceEnv(replica, params, modality="depth", reward="soundspaces", hearing="deaf")
+    robs, st = ref.reset(init_draws[0])
+    np.testing.assert_array_equal(robs["spectrogram"], 0.0)
+    assert robs["spectrogram"].shape == dobs["spectrogram"].shape[2:]
+    with pytest.raises(ValueError, match="hearing"):
+        EnvConfig(hearing="mono")

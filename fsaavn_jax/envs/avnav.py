@@ -45,6 +45,7 @@ STOP, FORWARD, LEFT, RIGHT = 0, 1, 2, 3
 NUM_ACTIONS = 4
 MODALITIES = ("depth", "rgb", "rgbd", "blind")
 REWARDS = ("paper", "soundspaces")
+HEARINGS = ("binaural", "deaf")
 
 # Positions of the uniform draws in ``sample_draws``' output. A step uses MOVE and NEW_GOAL; its
 # automatic reset uses the first seven, so one key serves both without reusing a draw.
@@ -63,16 +64,22 @@ class EnvConfig:
     Attributes:
       modality: visual input, one of depth, rgb, rgbd, blind (audio only).
       reward: "paper" (section 4) or "soundspaces" (distance-difference shaping).
+      hearing: "binaural" (the spectrogram of the target's sound) or "deaf": the spectrogram is all
+        zeros, so the agent navigates from vision alone (the vision-only control of
+        docs/results.md; the audio is then not rendered at all).
     """
 
     modality: str = "depth"
     reward: str = "paper"
+    hearing: str = "binaural"
 
     def __post_init__(self):
         if self.modality not in MODALITIES:
             raise ValueError(f"modality must be one of {MODALITIES}, got {self.modality!r}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, got {self.reward!r}")
+        if self.hearing not in HEARINGS:
+            raise ValueError(f"hearing must be one of {HEARINGS}, got {self.hearing!r}")
 
 
 @struct.dataclass
@@ -227,7 +234,9 @@ class AVNavEnv:
             obs["depth"] = bank.depth[s, n, h]
         if self.config.modality in ("rgb", "rgbd"):
             obs["rgb"] = bank.rgb[s, n, h]
-        if params.audio is None:
+        if self.config.hearing == "deaf":
+            obs["spectrogram"] = jnp.zeros((SPEC_BINS, self.spec_frames, 2), jnp.float32)
+        elif params.audio is None:
             gain = bank.binaural_gain[s, n, h, state.target_node]
             obs["spectrogram"] = placeholder_spectrogram(gain, self.spec_frames)
         else:

@@ -84,12 +84,14 @@ class ReferenceEnv:
     """
 
     def __init__(self, scenes: list[Scene], params, modality: str = "depth", reward: str = "paper",
-                 acoustics: list[Acoustics] | None = None, clips: np.ndarray | None = None):
+                 acoustics: list[Acoustics] | None = None, clips: np.ndarray | None = None,
+                 hearing: str = "binaural"):
         self.scenes = scenes
         self.acoustics = acoustics
         self.clips = None if clips is None else np.asarray(clips, np.float32)
         self.num_sounds = 1 if clips is None else len(self.clips)
         self.modality = modality
+        self.hearing = hearing
         self.reward_form = reward
         self.max_steps = int(params.max_steps)
         self.p_move = f32(params.p_move)
@@ -141,7 +143,9 @@ class ReferenceEnv:
             obs["depth"] = scene.depth[st.agent_node, st.heading]
         if self.modality in ("rgb", "rgbd"):
             obs["rgb"] = scene.rgb[st.agent_node, st.heading]
-        if self.acoustics is None:
+        if self.hearing == "deaf":  # the vision-only control hears nothing
+            obs["spectrogram"] = np.zeros(scene.spectrogram_shape, np.float32)
+        elif self.acoustics is None:
             gain = scene.binaural_gain[st.agent_node, st.heading, st.target_node]  # [2]
             template = placeholder_sound_template(scene.spectrogram_shape[1])
             obs["spectrogram"] = template[:, :, None] * np.log1p(PLACEHOLDER_LEVEL * gain)[None, None, :]
