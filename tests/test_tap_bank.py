@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import librosa
 import numpy as np
 import pytest
+import scipy.signal
 import skimage.measure
 
 from fsaavn_jax.audio import acoustics as A
@@ -69,6 +70,61 @@ def test_env_audio_equals_scipy_convolution_and_librosa(procedural_audio):
         assert want.max() > 0.01, "the pair is audible"
         # The project's numpy spectrogram agrees with librosa too (the twin uses it).
         assert np.abs(spectrogram_np(wave) - want).max() < 1e-5
+
+
+def test_chunked_batch_render_equals_scipy_and_librosa(procedural_audio):
+    """Vmapped, as the env renders it (``render_chunk`` observations at a time, a batch that is not
+    a multiple of the chunk): every observation equals scipy's convolution + librosa, and the
+    unchunked vmap (the path before chunking) gives the same values."""
+    env, bank, taps, scenes, acoustics = procedural_audio
+    assert taps.render_chunk > 1
+    rate = taps.sample_rate
+    names, clips = split_clips("heard", "train", rate)
+    rng = np.random.default_rng(11)
+    batch = taps.render_chunk + 2
+    s = rng.integers(len(scenes), size=batch)
+    n = np.array([scenes[i].scene.num_nodes for i in s])
+    r, t = rng.integers(n), rng.integers(n)
+    h, snd = rng.integers(4, size=batch), rng.integers(len(names), size=batch)
+    args = tuple(jnp.asarray(x, jnp.int32) for x in (s, r, h, t, snd))
+    got = np.asarray(jax.jit(jax.vmap(taps.spectrogram))(*args))
+    unchunked = np.asarray(jax.jit(jax.vmap(taps.replace(render_chunk=0).spectrogram))(*args))
+    assert np.abs(got - unchunked).max() < 1e-5
+    for i in range(batch):
+        wave = A.render_binaural_np(heading=int(h[i]), clip=clips[snd[i]], sample_rate=rate,
+                                    **acoustics[s[i]].pair(int(r[i]), int(t[i])))
+        want = librosa_spectrogram(wave)
+        assert np.abs(got[i] - want).max() < 1e-4 * max(1.0, want.max())
+
+
+def test_truncated_fft_approximation_is_the_truncated_rir(procedural_audio):
+    """``fft_len`` renders the clip convolved with the RIR cut to its first ``fft_len - T + 1``
+    samples, no more and no less: checked against scipy's convolution with the cut RIR."""
+    env, bank, taps, scenes, acoustics = procedural_audio
+    rate, T = taps.sample_rate, taps.num_samples
+    names, clips = split_clips("heard", "train", rate)
+    fft_len = {44100: 61440, 16000: 24576}[rate]  # 2^12 x 15 and 2^13 x 3: smooth, RIR 0.39 s / 0.54 s
+    short = TapBank.stack(acoustics, clips, names, max_nodes=bank.max_nodes, num_slots=bank.num_slots, fft_len=fft_len)
+    assert short.fft_size == fft_len and short.ir_samples == fft_len - T + 1
+    rng = np.random.default_rng(5)
+    b, a = A.head.head_shadow_lowpass(rate)
+    for _ in range(3):
+        s = int(rng.integers(len(scenes)))
+        n = scenes[s].scene.num_nodes
+        r, t, h, snd = int(rng.integers(n)), int(rng.integers(n)), int(rng.integers(4)), int(rng.integers(len(names)))
+        p = acoustics[s].pair(r, t)
+        hd, hl = A.impulse_responses_np(heading=h, sample_rate=rate, num_samples=T, **p)
+        cut = short.ir_samples
+        x = clips[snd].astype(np.float64)
+        x_low = scipy.signal.lfilter(b, a, x)
+        want = np.stack([scipy.signal.fftconvolve(x, hd[e, :cut])[:T] + scipy.signal.fftconvolve(x_low, hl[e, :cut])[:T]
+                         for e in range(2)])
+        got = np.asarray(jax.jit(short.waveform)(s, r, h, t, snd), np.float64)
+        assert np.abs(got - want).max() < 1e-5 * max(1.0, np.abs(want).max())
+        np.testing.assert_allclose(np.asarray(jax.jit(short.spectrogram)(s, r, h, t, snd)), librosa_spectrogram(want),
+                                   atol=1e-4 * max(1.0, librosa_spectrogram(want).max()))
+    with pytest.raises(ValueError, match="fft_len"):
+        TapBank.stack(acoustics, clips, names, max_nodes=bank.max_nodes, num_slots=bank.num_slots, fft_len=T)
 
 
 def test_twin_with_rendered_audio_agrees_step_for_step(procedural_audio):

@@ -24,6 +24,7 @@ Padding follows ``SceneBank.stack``: scene slots and nodes past a scene's end ha
 
 from __future__ import annotations
 
+import functools
 import sys
 import time
 from typing import Sequence
@@ -32,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.custom_batching import custom_vmap
 
 from fsaavn_jax.audio import sounds
 from fsaavn_jax.audio.acoustics import DEFAULT_TAPS, Acoustics, binaural_transfer, fft_length, scene_acoustics
@@ -39,6 +41,7 @@ from fsaavn_jax.audio.spectrogram import binaural_spectrogram
 from fsaavn_jax.scenes.scene import SceneBank
 
 ROOM_SLOTS = 32  # room entries per scene slot (the 103 procedural scenes have at most 30 rooms)
+RENDER_CHUNK = 4  # observations rendered together when vmapped (docs/audio.md, "Rendering in chunks")
 
 
 @struct.dataclass
@@ -57,6 +60,14 @@ class TapBank:
       clip_spectra: c64[M, L//2+1] rfft of each clip at ``fft_length(T)`` = L.
       sample_rate: Hz (static).
       sound_names: the M clips' names (static); ``EnvState.sound`` indexes them.
+      render_chunk: (static) when ``spectrogram`` is vmapped, the batch is rendered this many
+        observations at a time (``lax.map``); 0 or 1 renders the whole batch as one vmapped program,
+        the path before chunking (kept for the A/B in ``experiments/bench_audio.py``). Same values.
+      fft_len: (static) 0: the exact render, FFTs of ``fft_length(T)`` = L points. Otherwise an
+        *approximation* measured in docs/audio.md: FFTs of ``fft_len`` points with the RIR cut to its
+        first ``fft_len - T + 1`` samples (so the linear convolution still does not wrap around);
+        it drops the late tail and does not meet the 1e-4 of ``tests/test_tap_bank.py`` in
+        long-T60 rooms. ``clip_spectra`` are then at ``fft_len``.
     """
 
     delays: jax.Array
@@ -73,17 +84,20 @@ class TapBank:
     clip_spectra: jax.Array
     sample_rate: int = struct.field(pytree_node=False)
     sound_names: tuple = struct.field(pytree_node=False)
+    render_chunk: int = struct.field(pytree_node=False, default=RENDER_CHUNK)
+    fft_len: int = struct.field(pytree_node=False, default=0)
 
     # ------------------------------------------------------------------------------ building
     @classmethod
     def stack(cls, acoustics: Sequence[Acoustics], clips: np.ndarray, sound_names: Sequence[str],
-              max_nodes: int | None = None, num_slots: int | None = None) -> "TapBank":
+              max_nodes: int | None = None, num_slots: int | None = None, fft_len: int = 0) -> "TapBank":
         """Stack the scenes' acoustics, padded as ``SceneBank.stack(scenes, max_nodes, num_slots)``.
 
         Args:
           acoustics: one per scene, in the bank's slot order.
           clips: f32[M,T] the sounds episodes draw from (1 s at the scenes' sample rate).
           sound_names: their M names.
+          fft_len: 0 (exact) or the length of the truncated-RIR approximation (``TapBank.fft_len``).
         """
         if not acoustics:
             raise ValueError("a TapBank needs at least one scene's acoustics")
@@ -128,9 +142,12 @@ class TapBank:
                 raise ValueError(f"scene {i}'s tail noise has {a.tail_noise.shape[-1]} samples, the clips {T}")
             out["tail_noise"][i] = np.tile(a.tail_noise, 2)
             out["tail_shift"][i, :m, :m] = a.tail_shift
-        spectra = np.fft.rfft(clips.astype(np.float64), n=fft_length(T)).astype(np.complex64)
+        fft_len = int(fft_len)
+        if fft_len and not T + 1 <= fft_len <= fft_length(T):
+            raise ValueError(f"fft_len must be 0 or in [T + 1, fft_length(T)] = [{T + 1}, {fft_length(T)}], got {fft_len}")
+        spectra = np.fft.rfft(clips.astype(np.float64), n=fft_len or fft_length(T)).astype(np.complex64)
         return cls(**{key: jnp.asarray(v) for key, v in out.items()}, clip_spectra=jnp.asarray(spectra),
-                   sample_rate=int(rate), sound_names=tuple(sound_names))
+                   sample_rate=int(rate), sound_names=tuple(sound_names), fft_len=fft_len)
 
     def check_matches(self, bank: SceneBank) -> None:
         """Raise ValueError unless this TapBank has ``bank``'s slots, node padding and sample rate."""
@@ -151,6 +168,16 @@ class TapBank:
         return self.tail_noise.shape[-1] // 2
 
     @property
+    def fft_size(self) -> int:
+        """L, the length of the render's FFTs: ``fft_length(T)`` (exact) or ``fft_len``."""
+        return self.fft_len or fft_length(self.num_samples)
+
+    @property
+    def ir_samples(self) -> int:
+        """Samples of the RIR the render keeps: T (exact) or ``fft_len - T + 1``."""
+        return min(self.num_samples, self.fft_size - self.num_samples + 1)
+
+    @property
     def nbytes(self) -> int:
         return sum(x.nbytes for x in jax.tree_util.tree_leaves(self))
 
@@ -158,23 +185,65 @@ class TapBank:
         """c64[2, L//2+1] the binaural transfer function of (scene, receiver, heading, source)."""
         s, r, t = scene_idx, receiver, source
         room = self.node_room[s, r]
-        T = self.num_samples
-        noise = jnp.stack([jax.lax.dynamic_slice(self.tail_noise[s, e], (self.tail_shift[s, r, t, e],), (T,))
+        # The RIR is as long as the noise window it is given (taps past its end are dropped):
+        # T samples for the exact render, ``ir_samples`` for the truncated approximation.
+        n = self.ir_samples
+        noise = jnp.stack([jax.lax.dynamic_slice(self.tail_noise[s, e], (self.tail_shift[s, r, t, e],), (n,))
                            for e in range(2)])
         return binaural_transfer(
             self.delays[s, r, t], self.gains[s, r, t], self.azimuths[s, r, t], self.transmitted[s, r, t],
             heading, self.room_rt60[s, room], self.room_tail_amp[s, room] * self.tail_gain[s, r, t],
-            self.tail_onset[s, r, t], noise, self.sample_rate, fft_length(T))
+            self.tail_onset[s, r, t], noise, self.sample_rate, self.fft_size)
 
     def waveform(self, scene_idx, receiver, heading, source, sound) -> jax.Array:
         """f32[2,T] what the agent at ``receiver`` facing ``heading`` hears of ``sound`` at ``source``."""
-        L = fft_length(self.num_samples)
+        L = self.fft_size
         y = jnp.fft.irfft(self.clip_spectra[sound] * self.transfer(scene_idx, receiver, heading, source), n=L)
         return y[:, : self.num_samples]
 
-    def spectrogram(self, scene_idx, receiver, heading, source, sound) -> jax.Array:
-        """f32[65,F,2] the SoundSpaces audio observation of ``waveform`` (F = 69 at 44.1 kHz, 26 at 16 kHz)."""
+    def render_spectrogram(self, scene_idx, receiver, heading, source, sound) -> jax.Array:
+        """f32[65,F,2] the SoundSpaces audio observation of ``waveform`` (F = 69 at 44.1 kHz, 26 at 16 kHz).
+
+        Under ``jax.vmap`` this batches every step over the whole batch (the path before chunking).
+        """
         return binaural_spectrogram(self.waveform(scene_idx, receiver, heading, source, sound))
+
+    def spectrogram(self, scene_idx, receiver, heading, source, sound) -> jax.Array:
+        """f32[65,F,2] ``render_spectrogram``; vmapped (as the env does), rendered ``render_chunk``
+        observations at a time. The audio source interface of ``envs.AVNavEnv``."""
+        if self.render_chunk <= 1:
+            return self.render_spectrogram(scene_idx, receiver, heading, source, sound)
+        return _chunked_render(self.render_chunk)(self, scene_idx, receiver, heading, source, sound)
+
+
+@functools.lru_cache(maxsize=None)
+def _chunked_render(chunk: int):
+    """``TapBank.render_spectrogram`` whose batching rule renders ``chunk`` observations at a time.
+
+    Why: vmapped over a batch of B, every step of the render (the 92,160-point FFTs, the STFT
+    frames) materialises B observations' worth of arrays, about 10 MB each, far past the 2 MB L2
+    cache of this machine's cores, and the render is bound by memory traffic (docs/audio.md).
+    ``lax.map`` over chunks keeps a chunk's intermediates small; the arithmetic is the same.
+    A custom batching rule (``jax.custom_batching.custom_vmap``) does this without changing the
+    env's audio-source interface: the env still vmaps ``spectrogram`` over its environments.
+    """
+
+    @custom_vmap
+    def render(bank, *index):
+        return bank.render_spectrogram(*index)
+
+    @render.def_vmap
+    def _batched(axis_size, in_batched, bank, *index):
+        bank_batched, index_batched = in_batched[0], in_batched[1:]
+        if any(jax.tree_util.tree_leaves(bank_batched)):
+            # A batch of banks (not what the env does): no chunking, plain vmap.
+            axes = jax.tree_util.tree_map(lambda b: 0 if b else None, bank_batched)
+            return jax.vmap(TapBank.render_spectrogram, in_axes=(axes, *(0 if b else None for b in index_batched)))(
+                bank, *index), True
+        index = tuple(i if b else jnp.broadcast_to(i, (axis_size, *jnp.shape(i))) for i, b in zip(index, index_batched))
+        return jax.lax.map(lambda i: bank.render_spectrogram(*i), index, batch_size=min(chunk, axis_size)), True
+
+    return render
 
 
 def split_clips(sound_split: str, subset: str, sample_rate: int) -> tuple[list[str], np.ndarray]:
@@ -184,7 +253,7 @@ def split_clips(sound_split: str, subset: str, sample_rate: int) -> tuple[list[s
 
 
 def procedural_tap_bank(scenes, bank: SceneBank, sound_split: str, sound_subset: str, *,
-                        max_taps: int = DEFAULT_TAPS) -> TapBank:
+                        max_taps: int = DEFAULT_TAPS, fft_len: int = 0) -> TapBank:
     """The TapBank of loaded procedural scenes (``sets.load_procedural``'s ProceduralScenes, in slot
     order) and the sounds of (``sound_split``, ``sound_subset``), padded like ``bank``, their
     ``SceneBank`` (checked).
@@ -194,7 +263,7 @@ def procedural_tap_bank(scenes, bank: SceneBank, sound_split: str, sound_subset:
     """
     acoustics = [scene_acoustics(p.plan, p.scene, max_taps=max_taps) for p in scenes]
     names, clips = split_clips(sound_split, sound_subset, acoustics[0].sample_rate)
-    taps = TapBank.stack(acoustics, clips, names, max_nodes=bank.max_nodes, num_slots=bank.num_slots)
+    taps = TapBank.stack(acoustics, clips, names, max_nodes=bank.max_nodes, num_slots=bank.num_slots, fft_len=fft_len)
     taps.check_matches(bank)
     return taps
 
@@ -202,7 +271,7 @@ def procedural_tap_bank(scenes, bank: SceneBank, sound_split: str, sound_subset:
 def procedural_audio_bank(env: str, scene_split: str, sound_split: str = "telephone", sound_subset: str | None = None,
                           *, image_size: int = 128, num_scenes: int | None = None, indices=None, cache_dir=None,
                           max_taps: int = DEFAULT_TAPS, max_nodes: int | None = None, num_slots: int | None = None,
-                          progress: bool = False) -> tuple[SceneBank, TapBank]:
+                          progress: bool = False, fft_len: int = 0) -> tuple[SceneBank, TapBank]:
     """(SceneBank, TapBank) of the procedural ``env`` scenes of ``scene_split`` and the sounds of
     (``sound_split``, ``sound_subset``, default ``scene_split``; "train" for the split "all")."""
     from fsaavn_jax.scenes.sets import load_procedural
@@ -212,7 +281,7 @@ def procedural_audio_bank(env: str, scene_split: str, sound_split: str = "teleph
                              cache_dir=cache_dir, progress=progress)
     bank = SceneBank.stack([p.scene for p in scenes], max_nodes=max_nodes, num_slots=num_slots)
     t0 = time.perf_counter()
-    taps = procedural_tap_bank(scenes, bank, sound_split, subset, max_taps=max_taps)
+    taps = procedural_tap_bank(scenes, bank, sound_split, subset, max_taps=max_taps, fft_len=fft_len)
     if progress:
         print(f"acoustics of {len(scenes)} {env} scenes in {time.perf_counter() - t0:.1f} s; audio resident "
               f"{taps.nbytes / 1e6:.0f} MB ({taps.num_sounds} sound(s))", file=sys.stderr)
