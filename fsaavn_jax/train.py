@@ -63,6 +63,7 @@ from tqdm import tqdm
 from fsaavn_jax.checkpoint import Checkpointer
 from fsaavn_jax.envs import MEASUREMENTS, AVNavEnv, EnvConfig
 from fsaavn_jax.metrics import METRIC_NAMES, compute_metrics
+from fsaavn_jax.models.fusion import FUSIONS
 from fsaavn_jax.models.policy import ActorCritic
 from fsaavn_jax.ppo import Hyperparams, PPOConfig, make_train, policy_config_for, shard_runner
 from fsaavn_jax.audio.tap_bank import procedural_tap_bank
@@ -102,8 +103,9 @@ class TrainConfig:
     split: str = _field("telephone", "sound split (paper section 5): telephone (one sound everywhere), heard (all "
                         "102 sounds in train, val and test) or unheard (disjoint 73/11/18 train/val/test sounds)",
                         choices=("telephone", "heard", "unheard"))
-    fusion: str = _field("fsa", "audio-visual fusion: fsa, concat (SoundSpaces), emul, em, fsa2 (two tokens)",
-                         choices=("fsa", "concat", "emul", "em", "fsa2"))
+    fusion: str = _field("fsa", "audio-visual fusion (models.fusion.FUSIONS; docs/fusion.md): fsa (Eq. 1, literal), "
+                         "concat (SoundSpaces), emul, em, fsa2/fsa4/fsa8 (2/4/8 tokens), fsa-cat ((+) as concat)",
+                         choices=FUSIONS)
     encoder: str = _field("cnn", "encoders: cnn, vit-v, vit, capsule-v, capsule",
                           choices=("cnn", "vit-v", "vit", "capsule-v", "capsule"))
     modality: str = _field("depth", "visual input: depth, rgb, rgbd, blind", choices=("depth", "rgb", "rgbd", "blind"))

@@ -89,7 +89,8 @@ def check_shapes(fusion, encoder, modality, env):
     assert h.dtype == logits.dtype == value.dtype == jnp.float32
     assert ("visual_encoder" in params) == (modality != "blind")
     gru_in = params["gru"]["w_ih"].shape[0]
-    assert gru_in == (512 if modality == "blind" or fusion in ("emul", "em") else 1024)
+    width = 512 if modality == "blind" or fusion in ("emul", "em") else 1024
+    assert gru_in == (2 * width if fusion == "fsa-cat" else width)  # fsa-cat: [A e, e]
 
 
 ALL = list(itertools.product(FUSIONS, ENCODERS, MODALITIES, ENV_AUDIO_SHAPES))

@@ -6,8 +6,10 @@ obs --> visual encoder (unless blind) --+
 
 Configuration (:class:`PolicyConfig`, frozen and hashable so it can be a Flax module field):
 
-* ``fusion``: ``"fsa"`` (default) | ``"concat"`` (SoundSpaces) | ``"emul"`` | ``"em"`` |
-  ``"fsa2"`` (two-token FSA reading); see :mod:`fsaavn_jax.models.fusion`. ``"switch"`` with
+* ``fusion``: ``"fsa"`` (default, the literal reading of Eq. 1) | ``"concat"`` (SoundSpaces) |
+  ``"emul"`` | ``"em"`` | the other FSA readings ``"fsa2"`` (two tokens), ``"fsa-cat"`` ((+) as
+  concatenation, a 2048-wide GRU input), ``"fsa4"`` / ``"fsa8"`` (4 / 8 tokens); see
+  :mod:`fsaavn_jax.models.fusion` and docs/fusion.md. ``"switch"`` with
   ``fusions=(...)``: a ``FusionSwitch`` over those fusions whose branch is chosen by the traced
   ``fusion_index`` argument of ``apply``, the parameter superset of a fusion sweep
   (:func:`embed_in_switch`, :func:`extract_from_switch`).
@@ -167,6 +169,19 @@ class ActorCritic(nn.Module):
             1, kernel_init=orthogonal(1.0), bias_init=nn.initializers.zeros
         )
 
+    def features(self, obs: Any) -> tuple[jax.Array, jax.Array | None]:
+        """The encoders alone, what the fusion reads: obs [L..., H, W, C] (any leading dims L) ->
+        (audio f32[prod(L), hidden], visual f32[prod(L), hidden] or None when blind), flattened
+        over the leading dims (``policy.apply(v, obs, method=ActorCritic.features)``)."""
+        spec = audio_input(obs)
+        lead = spec.shape[:-3]
+        flat = lambda x: x.reshape((-1,) + x.shape[len(lead):])  # noqa: E731
+        audio = self.audio_encoder(flat(spec))
+        visual = None
+        if not self.config.blind:
+            visual = self.visual_encoder(flat(visual_input(obs, self.config.modality)))
+        return audio, visual
+
     def embed(self, obs: Any, fusion_index: jax.Array | None = None) -> jax.Array:
         """Encoders + fusion on any leading dims: obs [..., H, W, C] -> f32[..., gru_input].
 
@@ -176,13 +191,8 @@ class ActorCritic(nn.Module):
         if cfg.switch != (fusion_index is not None):
             raise ValueError("a switch policy needs fusion_index, and only a switch policy takes one "
                              f"(fusion {cfg.fusion!r}, fusion_index {fusion_index!r})")
-        spec = audio_input(obs)
-        lead = spec.shape[:-3]
-        flat = lambda x: x.reshape((-1,) + x.shape[len(lead):])  # noqa: E731
-        audio = self.audio_encoder(flat(spec))
-        visual = None
-        if not cfg.blind:
-            visual = self.visual_encoder(flat(visual_input(obs, cfg.modality)))
+        lead = audio_input(obs).shape[:-3]
+        audio, visual = self.features(obs)
         fused = self.fusion(audio, visual, fusion_index) if cfg.switch else self.fusion(audio, visual)
         return fused.reshape(lead + fused.shape[-1:])
 
