@@ -10,10 +10,16 @@ from flax.traverse_util import flatten_dict
 
 from fsaavn_jax.models.capsule import CapsuleEncoder, capsule_param_count, squash
 from fsaavn_jax.models.encoders import (
+    CNNEncoder,
     Conv2D,
     audio_cnn_layers,
     cnn_output_hw,
+    conv_output_dim,
     im2col_conv,
+    im2col_conv_from_phase,
+    im2col_conv_to_phase,
+    next_blocks,
+    phase_chainable,
     make_audio_cnn,
     make_visual_cnn,
     native_conv,
@@ -181,6 +187,101 @@ def test_cnn_im2col_equals_native_values_grads_and_params(maker, shape, layouts)
     assert rel_err(yi, yn) < 1e-5
     for a, b in zip(jax.tree_util.tree_leaves(gi), jax.tree_util.tree_leaves(gn)):
         assert rel_err(a, b) < 1e-4
+
+
+# --- phase-major chaining: a conv writes its output folded for the next one ------------------------
+
+def _ref_conv_cnhw(x, w, s):
+    return jax.lax.conv_general_dilated(x, w, (s, s), "VALID", dimension_numbers=("CNHW", "HWIO", "CNHW"))
+
+
+def _fold(y, s, hb, wb):
+    """Reference fold, written out independently: f32[C,N,H,W] -> f32[C*s*s,N,hb,wb],
+    element [(c,p,q),n,u,v] = y[c,n,s*u+p,s*v+q] (numpy, explicit index loops over p, q)."""
+    y = np.asarray(y)
+    c, n = y.shape[:2]
+    out = np.zeros((c, s, s, n, hb, wb), y.dtype)
+    for p in range(s):
+        for q in range(s):
+            out[:, p, q] = y[:, :, p: p + s * hb: s, q: q + s * wb: s]
+    return out.reshape(c * s * s, n, hb, wb)
+
+
+def test_phase_chainable_and_blocks():
+    assert phase_chainable(4, 2) and phase_chainable(8, 4)
+    assert not phase_chainable(3, 2) and not phase_chainable(3, 1) and not phase_chainable(None, None)
+    # visual conv0 output 31x31 feeds conv1 4x4/2 (-> 14): it reads 15 blocks of 2 = rows 0..29.
+    assert next_blocks(31, 31, 4, 2) == (15, 15)
+    # Replica audio conv0 output 15x16 feeds 4x4/2 (-> 6x7): rows 0..13, columns 0..15.
+    assert next_blocks(15, 16, 4, 2) == (7, 8)
+
+
+# (k, s) of the producing conv, (k2, s2) of the consumer, input size: the visual and Replica audio
+# conv0 -> conv1 pairs, and two others (odd sizes, a 2-phase producer with stride 2).
+@pytest.mark.parametrize("k, s, k2, s2, hw, cin", [(8, 4, 4, 2, (128, 125), 1), (8, 4, 4, 2, (65, 69), 2),
+                                                   (4, 2, 4, 2, (33, 30), 3), (5, 2, 2, 2, (23, 21), 2)])
+def test_conv_to_phase_and_from_phase_match_lax_values_and_grads(k, s, k2, s2, hw, cin):
+    n, f, f2 = 2, 5, 3
+    x = normal((cin, n) + hw, seed=k + s)
+    w = normal((k, k, cin, f), seed=1) / np.sqrt(k * k * cin)
+    w2 = normal((k2, k2, f, f2), seed=2) / np.sqrt(k2 * k2 * f)
+    ho, wo = conv_output_dim(hw[0], k, s), conv_output_dim(hw[1], k, s)
+    hb, wb = next_blocks(ho, wo, k2, s2)
+    h2, w2_ = conv_output_dim(ho, k2, s2), conv_output_dim(wo, k2, s2)
+    ct = normal((f * s2 * s2, n, hb, wb), seed=3)
+    ct2 = normal((f2, n, h2, w2_), seed=4)
+
+    @jax.jit
+    def run(x, w, w2):
+        to = lambda x, w: im2col_conv_to_phase(x, w, s, s2, (hb, wb))  # noqa: E731
+        y, (gx, gw) = jax.value_and_grad(lambda x, w: jnp.vdot(to(x, w), ct), (0, 1))(x, w)
+        ref_y = _ref_conv_cnhw(x, w, s)
+        # The folded output's cotangent, unfolded onto the conv output (rows past s2*hb get 0).
+        ct_unf = ct.reshape(f, s2, s2, n, hb, wb).transpose(0, 3, 4, 1, 5, 2).reshape(f, n, hb * s2, wb * s2)
+        ct_unf = jnp.pad(ct_unf, ((0, 0), (0, 0), (0, ho - hb * s2), (0, wo - wb * s2)))
+        rgx, rgw = jax.grad(lambda x, w: jnp.vdot(_ref_conv_cnhw(x, w, s), ct_unf), (0, 1))(x, w)
+        # The consumer on the folded input, against lax on the unfolded one.
+        xb = to(x, w)
+        from_ = lambda xb, w2: im2col_conv_from_phase(xb, w2, s2, (h2, w2_))  # noqa: E731
+        z, (gxb, gw2) = jax.value_and_grad(lambda xb, w2: jnp.vdot(from_(xb, w2), ct2), (0, 1))(xb, w2)
+        ref_in = ref_y[:, :, : hb * s2, : wb * s2]
+        rz, (rgin, rgw2) = jax.value_and_grad(lambda y, w2: jnp.vdot(_ref_conv_cnhw(y, w2, s2), ct2), (0, 1))(ref_in, w2)
+        return to(x, w), ref_y, gx, gw, rgx, rgw, from_(xb, w2), _ref_conv_cnhw(ref_in, w2, s2), gxb, gw2, rgin, rgw2
+
+    yp, ref_y, gx, gw, rgx, rgw, z, rz, gxb, gw2, rgin, rgw2 = run(x, w, w2)
+    assert yp.shape == (f * s2 * s2, n, hb, wb)
+    assert rel_err(yp, _fold(ref_y, s2, hb, wb)) < 1e-5
+    assert rel_err(gx, rgx) < 1e-5 and rel_err(gw, rgw) < 1e-5
+    assert z.shape == rz.shape == (f2, n, h2, w2_) and rel_err(z, rz) < 1e-5
+    assert rel_err(gxb, _fold(rgin, s2, hb, wb)) < 1e-5 and rel_err(gw2, rgw2) < 1e-5
+
+
+@pytest.mark.parametrize("maker, shape", [(make_visual_cnn, (2, 128, 128, 1)), (make_audio_cnn, (2, 65, 69, 2))])
+def test_cnn_phase_chain_equals_native_and_unchained(maker, shape):
+    chained = maker(shape[1], shape[2], impl="im2col")
+    unchained = dataclasses.replace(chained, phase_chain=False)
+    native = maker(shape[1], shape[2], impl="native")
+    x = uniform(shape, seed=5)
+    assert jax.eval_shape(chained.init, key(3), x) == jax.eval_shape(native.init, key(3), x)
+    p = jax.jit(native.init)(key(3), x)
+
+    @jax.jit
+    def run(p):
+        return [jax.value_and_grad(lambda p, m=m: jnp.sum(m.apply(p, x) ** 2))(p) for m in (chained, unchained, native)]
+
+    (lc, gc), (lu, gu), (ln, gn) = run(p)
+    assert rel_err(lc, ln) < 1e-5 and rel_err(lu, ln) < 1e-5
+    for a, b, c in zip(*(jax.tree_util.tree_leaves(g) for g in (gc, gu, gn))):
+        assert rel_err(a, c) < 1e-4 and rel_err(b, c) < 1e-4
+    # Captured intermediates (capture_intermediates, as notebooks/features.ipynb reads them) keep
+    # the channel-major f32[C,B,H,W] layout: the encoder runs unchained when it captures.
+    y, state = jax.jit(lambda p: chained.apply(p, x, capture_intermediates=True, mutable=["intermediates"]))(p)
+    conv0 = state["intermediates"]["conv0"]["__call__"][0]
+    h0, w0 = conv_output_dim(shape[1], 8, 4), conv_output_dim(shape[2], 8, 4)
+    assert conv0.shape == (32, 2, h0, w0)
+    ref0 = jax.jit(lambda p: native_conv(x, p["params"]["conv0"]["kernel"], 4) + p["params"]["conv0"]["bias"])(p)
+    assert rel_err(jnp.moveaxis(conv0, 0, -1), ref0) < 1e-5
+    assert rel_err(y, jax.jit(native.apply)(p, x)) < 1e-5
 
 
 def test_conv2d_any_leading_dims():

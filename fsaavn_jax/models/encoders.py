@@ -177,6 +177,94 @@ def im2col_conv_cnhw(x: jax.Array, kernel: jax.Array, stride: int, space_to_dept
     return y.reshape(f, n, ho, wo)
 
 
+# --- Phase-major chaining: a conv writes its output already folded for the next conv ----------
+#
+# When the next conv's stride s2 divides its kernel, that conv folds its input into s2 x s2
+# blocks (space-to-depth) before building its patches. On channel-major activations that fold is
+# a strided gather (the innermost output axis reads every s2-th input element) and, in the
+# backward pass, its inverse scatter; both run well below the memory stream rate. Instead the
+# producing conv can order its patch matrix's columns so that its matmul writes the output
+# directly in the folded layout: the fold then moves into the producer's patch-building fusion,
+# which is a gather anyway, and the consumer's patches are stride-1 windows. Same products, same
+# FLOPs, same values; the parameters are untouched (only how the kernel matrix's rows are
+# ordered changes). Measured per layer pair in experiments/roofline.py (docs/benchmarks.md,
+# session 4).
+#
+# The folded ("phase-major") layout of an activation X f32[C,N,H,W] with factor s is
+# f32[C*s*s, N, H/s, W/s], row (c, p, q), element [(c,p,q), n, u, v] = X[c, n, s*u+p, s*v+q].
+
+
+def phase_chainable(next_kernel: int | None, next_stride: int | None) -> bool:
+    """Whether a conv followed by a (next_kernel, next_stride) conv can hand it a folded input:
+    the next stride must exceed 1 and divide its kernel (8/4, 4/2; not 3/2 or 3/1)."""
+    return bool(next_kernel and next_stride and next_stride > 1 and next_kernel % next_stride == 0)
+
+
+def next_blocks(ho: int, wo: int, next_kernel: int, next_stride: int) -> tuple[int, int]:
+    """(hb, wb): the s x s blocks of an ho x wo activation that a VALID (next_kernel, next_stride)
+    conv reads, s = next_stride dividing next_kernel; rows/columns past hb*s are never read."""
+    kb = next_kernel // next_stride
+    return (conv_output_dim(ho, next_kernel, next_stride) - 1 + kb,
+            conv_output_dim(wo, next_kernel, next_stride) - 1 + kb)
+
+
+def im2col_conv_to_phase(x: jax.Array, kernel: jax.Array, stride: int, out_phase: int,
+                         out_blocks: tuple[int, int]) -> jax.Array:
+    """VALID conv of channel-major x f32[C,N,H,W] by kernel f32[k,k,C,F] (HWIO), written in the
+    folded layout f32[F*s2*s2, N, hb, wb] (s2 = ``out_phase``, (hb, wb) = ``out_blocks``): element
+    [(f,p,q), n, u, v] is the conv output Y[f, n, s2*u+p, s2*v+q]; only output rows/columns below
+    s2*hb, s2*wb are computed (the next conv reads no others, :func:`next_blocks`).
+
+    Output pixel row i = s2*u + p reads input row s*i + r = S*u + (s*p + r) with S = s*s2, so after
+    folding x by S the input a patch element needs sits at block u + e//S, phase e%S with
+    e = s*p + r < E = s*(s2-1) + k: a stride-1 window of the folded input. The patch matrix
+    f32[k*k*C, s2*s2*N*hb*wb] has rows (r, t, c) (the HWIO kernel's own order) and columns
+    (p, q, n, u, v), so ``kernel.reshape(k*k*C, F).T @ patches`` is already in the folded layout.
+    """
+    k, _, c, f = kernel.shape
+    s, s2 = stride, out_phase
+    hb, wb = out_blocks
+    big = s * s2
+    e = s * (s2 - 1) + k  # distinct (block offset, phase) pairs along each axis
+    nofs = (e - 1) // big + 1  # block offsets 0..nofs-1
+    n, h, w = x.shape[1:]
+    nh, nw = hb + nofs - 1, wb + nofs - 1  # folded blocks read
+    # Zero rows/columns past the input only complete the last block: a computed output row
+    # i < s2*hb <= Ho reads input rows s*i + r <= H - 1, never the padding.
+    x = jnp.pad(x, ((0, 0), (0, 0), (0, max(0, nh * big - h)), (0, max(0, nw * big - w))))
+    x = x[:, :, : nh * big, : nw * big].reshape(c, n, nh, big, nw, big)
+    xf = x.transpose(0, 3, 5, 1, 2, 4)  # f32[C, S, S, N, nh, nw]: (c, phase_r, phase_t)
+    # Extended phases: xe[c, e_r, e_t, n, u, v] = folded input at block u + e_r//S, phase e_r%S.
+    xe = jnp.stack([jnp.stack([xf[..., a:a + hb, b:b + wb] for b in range(nofs)], 1)
+                    for a in range(nofs)], 1)  # f32[C, nofs, nofs, S, S, N, hb, wb]
+    xe = xe.transpose(0, 1, 3, 2, 4, 5, 6, 7).reshape(c, nofs * big, nofs * big, n, hb, wb)
+    parts = [xe[:, s * p: s * p + k, s * q: s * q + k] for p in range(s2) for q in range(s2)]
+    patches = jnp.stack(parts, 3)  # f32[C, k, k, s2*s2, N, hb, wb]
+    patches = patches.transpose(1, 2, 0, 3, 4, 5, 6).reshape(k * k * c, s2 * s2 * n * hb * wb)
+    y = kernel.reshape(k * k * c, f).T @ patches  # f32[F, s2*s2*N*hb*wb], columns (p, q, n, u, v)
+    return y.reshape(f * s2 * s2, n, hb, wb)
+
+
+def im2col_conv_from_phase(xb: jax.Array, kernel: jax.Array, stride: int, out_hw: tuple[int, int]) -> jax.Array:
+    """VALID conv of an input already folded by its stride s (xb f32[C*s*s, N, hb, wb], rows
+    (c, p, q), as :func:`im2col_conv_to_phase` writes it), kernel f32[k,k,C,F] with s dividing k
+    -> channel-major f32[F, N, ho, wo] (``out_hw``).
+
+    In blocks the conv is (k/s) x (k/s) with stride 1: the patches are (k/s)^2 stride-1 windows of
+    xb, rows (a, b, c, p, q) for kernel row s*a + p, column s*b + q; the kernel is permuted to match.
+    """
+    k, _, c, f = kernel.shape
+    s = stride
+    kb = k // s
+    ho, wo = out_hw
+    n = xb.shape[1]
+    kmat = kernel.reshape(kb, s, kb, s, c, f).transpose(0, 2, 4, 1, 3, 5).reshape(k * k * c, f)
+    parts = [xb[:, :, a:a + ho, b:b + wo] for a in range(kb) for b in range(kb)]
+    patches = jnp.concatenate(parts, 0) if len(parts) > 1 else parts[0]
+    y = kmat.T @ patches.reshape(k * k * c, n * ho * wo)
+    return y.reshape(f, n, ho, wo)
+
+
 def native_conv(x: jax.Array, kernel: jax.Array, stride: int,
                 dimension_numbers=("NHWC", "HWIO", "NHWC")) -> jax.Array:
     """VALID conv with ``lax.conv_general_dilated``. x f32[N,H,W,C] -> f32[N,Ho,Wo,F] (or the
@@ -189,6 +277,12 @@ class Conv2D(nn.Module):
 
     Input f32[..., H, W, C] (any leading batch dims) -> f32[..., Ho, Wo, features]; with
     ``channels_first``, f32[C, N, H, W] -> f32[features, N, Ho, Wo] (same params).
+
+    Phase-major chaining (channel-major im2col only; same params, same values): ``out_phase`` s2
+    > 1 writes the output folded for a next conv of stride s2, f32[features*s2*s2, N, hb, wb]
+    with (hb, wb) = ``out_blocks`` (:func:`im2col_conv_to_phase`); ``in_phase`` says the input
+    arrives folded by this conv's own stride, f32[C*s*s, N, H/s, W/s], and ``out_hw`` gives the
+    output size (:func:`im2col_conv_from_phase`).
     """
 
     features: int
@@ -198,23 +292,38 @@ class Conv2D(nn.Module):
     channels_first: bool = False
     kernel_init: Any = soundspaces_kaiming
     bias_init: Any = nn.initializers.zeros
+    in_phase: bool = False
+    out_phase: int = 1
+    out_blocks: tuple[int, int] | None = None
+    out_hw: tuple[int, int] | None = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        k = self.kernel_size
+        k, s = self.kernel_size, self.stride
         cin = x.shape[0] if self.channels_first else x.shape[-1]
+        if self.in_phase:
+            cin //= s * s
         kernel = self.param("kernel", self.kernel_init, (k, k, cin, self.features))
         bias = self.param("bias", self.bias_init, (self.features,))
         im2col = resolve_conv_impl(self.impl) == "im2col"
+        if self.in_phase or self.out_phase > 1:
+            if not (im2col and self.channels_first):
+                raise ValueError("phase-major chaining needs channel-major im2col convs")
+            if self.in_phase and self.out_phase > 1:
+                raise NotImplementedError("a conv both reading and writing folded activations")
+            if self.in_phase:
+                return im2col_conv_from_phase(x, kernel, s, self.out_hw) + bias[:, None, None, None]
+            y = im2col_conv_to_phase(x, kernel, s, self.out_phase, self.out_blocks)
+            return y + jnp.repeat(bias, self.out_phase ** 2)[:, None, None, None]  # rows (f, p, q)
         if self.channels_first:
             if im2col:
-                y = im2col_conv_cnhw(x, kernel, self.stride)
+                y = im2col_conv_cnhw(x, kernel, s)
             else:
-                y = native_conv(x, kernel, self.stride, ("CNHW", "HWIO", "CNHW"))
+                y = native_conv(x, kernel, s, ("CNHW", "HWIO", "CNHW"))
             return y + bias[:, None, None, None]
         lead = x.shape[:-3]
         x = x.reshape((-1,) + x.shape[-3:])
-        y = im2col_conv(x, kernel, self.stride) if im2col else native_conv(x, kernel, self.stride)
+        y = im2col_conv(x, kernel, s) if im2col else native_conv(x, kernel, s)
         y = y + bias
         return y.reshape(lead + y.shape[1:])
 
@@ -229,6 +338,14 @@ class CNNEncoder(nn.Module):
     on channel-major activations f32[C,B,H,W] (see :func:`im2col_conv_cnhw` for why); the input
     is transposed once, and PyTorch's channel-major Flatten then needs only a swap of the two
     leading axes. Same params and values either way.
+
+    ``phase_chain`` (default: on with channel-major im2col) lets a conv whose successor's stride
+    divides its kernel (conv0 -> conv1 of the visual and Replica audio CNNs: 8x8/4 then 4x4/2)
+    write its output already folded for it (:func:`im2col_conv_to_phase`), so conv1 builds its
+    patches from stride-1 windows without a space-to-depth gather of its own. That conv's output
+    is then not in f32[C,B,H,W]; when the ``intermediates`` collection is mutable (Flax's
+    ``capture_intermediates``, e.g. notebooks/features.ipynb) the encoder runs unchained, so
+    captured conv outputs keep that layout. Same params and values either way.
     """
 
     kernels: tuple[int, ...] = (8, 4, 3)
@@ -237,17 +354,31 @@ class CNNEncoder(nn.Module):
     out_features: int = 512
     impl: str = "auto"
     channels_first: bool | None = None
+    phase_chain: bool | None = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         n = len(self.channels)
         cf = uses_channels_first(self.impl, self.channels_first)
+        chain = (cf and resolve_conv_impl(self.impl) == "im2col") if self.phase_chain is None else self.phase_chain
+        chain = chain and not self.is_mutable_collection("intermediates")
         if cf:
             x = jnp.moveaxis(x, -1, 0)  # f32[C,B,H,W]
+        h, w = x.shape[-2:] if cf else x.shape[-3:-1]
+        folded = False  # whether x arrives folded by this layer's stride
         for i, (k, s, c) in enumerate(zip(self.kernels, self.strides, self.channels)):
-            x = Conv2D(c, k, s, impl=self.impl, channels_first=cf, name=f"conv{i}")(x)
+            ho, wo = conv_output_dim(h, k, s), conv_output_dim(w, k, s)
+            kw = dict(impl=self.impl, channels_first=cf, name=f"conv{i}")
+            nxt = (self.kernels[i + 1], self.strides[i + 1]) if i + 1 < n else (None, None)
+            if chain and not folded and phase_chainable(*nxt):
+                kw.update(out_phase=nxt[1], out_blocks=next_blocks(ho, wo, *nxt))
+            elif folded:
+                kw.update(in_phase=True, out_hw=(ho, wo))
+            x = Conv2D(c, k, s, **kw)(x)
+            folded = "out_phase" in kw
             if i < n - 1:  # SoundSpaces: no ReLU after the last conv
                 x = nn.relu(x)
+            h, w = ho, wo
         # PyTorch Flatten of NCHW: channel-major order, for weight compatibility.
         if cf:
             x = jnp.swapaxes(x, 0, 1).reshape(x.shape[1], -1)
