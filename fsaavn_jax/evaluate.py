@@ -730,8 +730,12 @@ def compare_table(reports: Sequence[dict], metrics: Sequence[str] = TABLE1_METRI
 
 # ------------------------------------------------------------------------------------------------ CLI
 def parse_args(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m fsaavn_jax.evaluate", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    """The command line. Errors (an unknown flag, a value that does not parse or is out of range)
+    are one line naming the flag, exit status 2 (``cli_errors``)."""
+    from fsaavn_jax.cli_errors import ErrorParser
+
+    ap = ErrorParser(prog="python -m fsaavn_jax.evaluate", description=__doc__,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     what = ap.add_mutually_exclusive_group(required=True)
     what.add_argument("--run", help="run directory to evaluate (holds config.json and checkpoints/)")
     what.add_argument("--compare", nargs="+", metavar="RUN", help="print one table of these runs' (newest) "
@@ -754,16 +758,36 @@ def parse_args(argv=None):
                     help="--compare: SPLT, SSPLT, SRT as Table 1 (default), or all eight")
     ap.add_argument("--latex", action="store_true", help="--compare: print LaTeX instead of Markdown")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    return ap.parse_args(argv)
+    ap.add_argument("--debug", action="store_true", help="let errors through with their Python traceback")
+    args = ap.parse_args(argv)
+    for name, low in (("episodes", 1), ("trials", 1), ("batch_size", 1), ("render", 0), ("seed", 0),
+                      ("seed_index", 0), ("update", 0)):
+        value = getattr(args, name)
+        if value is not None and value < low:
+            what = "a positive integer" if low else "0 or more"
+            ap.error(f"argument --{name.replace('_', '-')}: must be {what}, got {value}")
+    if args.render > args.episodes:
+        ap.error(f"argument --render: at most --episodes ({args.episodes}) episodes, got {args.render}")
+    if args.run is not None and not os.path.isdir(args.run):
+        ap.error(f"argument --run: {args.run} is not a directory")
+    return args
 
 
 def main(argv=None):
+    """Errors are one line (``cli_errors.run_cli``) unless ``--debug``."""
+    from fsaavn_jax.cli_errors import run_cli
+
+    run_cli(_main, argv)
+
+
+def _main(argv):
     args = parse_args(argv)
     if args.compare:
         reports = []
         for p in args.compare:
-            with open(find_eval(p, args.split)) as fh:
-                reports.append(json.load(fh))
+            from fsaavn_jax.run_files import read_json
+
+            reports.append(read_json(find_eval(p, args.split), "evaluation report"))
         metrics = TABLE1_METRICS if args.metrics == "table1" else METRIC_NAMES
         print(compare_table(reports, metrics, latex=args.latex))
         return

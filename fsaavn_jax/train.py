@@ -45,11 +45,10 @@ uniformly from the split's training sounds.
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
-import json
 import math
 import os
+import shutil
 import sys
 import time
 from typing import Any
@@ -60,7 +59,12 @@ import numpy as np
 from tensorboardX import SummaryWriter
 from tqdm import tqdm
 
-from fsaavn_jax.checkpoint import Checkpointer
+from fsaavn_jax import config_check
+from fsaavn_jax.checkpoint import CheckpointError, Checkpointer
+from fsaavn_jax.cli_errors import ErrorParser, UsageError, run_cli
+from fsaavn_jax.memory import check_memory, estimate
+from fsaavn_jax.run_files import MetricsLog, read_json, write_json
+from fsaavn_jax.signals import Interrupted, StopSignals
 from fsaavn_jax.envs import MEASUREMENTS, AVNavEnv, EnvConfig
 from fsaavn_jax.metrics import METRIC_NAMES, compute_metrics
 from fsaavn_jax.models.fusion import FUSIONS
@@ -191,7 +195,7 @@ def resolve(config: TrainConfig) -> TrainConfig:
     for k, v in fill.items():
         if values[k] is None:
             values[k] = v
-    if values["total_steps"] is not None:
+    if values["total_steps"] is not None and values["num_envs"] > 0 and values["num_steps"] > 0:  # else refused
         values["num_updates"] = max(1, math.ceil(values["total_steps"] / (values["num_envs"] * values["num_steps"])))
     if values["name"] is None:
         stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -294,7 +298,12 @@ def hyperparams(config: TrainConfig, env_params) -> Hyperparams:
 
 
 def read_config(run_dir: str) -> TrainConfig:
-    """The resolved ``TrainConfig`` a run saved in ``run_dir/config.json``."""
+    """The resolved ``TrainConfig`` a run saved in ``run_dir/config.json``.
+
+    Raises ``FileNotFoundError`` when there is none (naming the sweep's variants for a sweep's
+    root) and ``RunFileError`` naming the file when it is not JSON, has unknown fields, or holds
+    a value of the wrong type or out of range (``config_check``).
+    """
     path = os.path.join(run_dir, "config.json")
     if not os.path.exists(path) and is_sweep_dir(run_dir):
         dirs = [v["dir"] for v in read_sweep(run_dir)["variants"]]
@@ -302,13 +311,7 @@ def read_config(run_dir: str) -> TrainConfig:
                                 f"{dirs} (listed in its sweep.json)")
     if not os.path.exists(path):
         raise FileNotFoundError(f"{path} does not exist: {run_dir} is not a run directory")
-    with open(path) as fh:
-        saved = json.load(fh)
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
-    unknown = sorted(set(saved) - known)
-    if unknown:
-        raise ValueError(f"{path} has fields this version does not know: {unknown}")
-    return TrainConfig(**saved)
+    return config_check.as_config(TrainConfig, read_json(path, "run config"), path)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -338,18 +341,26 @@ class LoadedRun:
 
 
 def load_run(run_dir: str, update: int | None = None) -> LoadedRun:
-    """Restore the checkpoint ``update`` (default: the newest) of the run in ``run_dir``."""
+    """Restore the checkpoint ``update`` (default: the newest) of the run in ``run_dir``.
+
+    Raises ``CheckpointError`` naming the run when it has no checkpoint (or not that one), or the
+    checkpoint's directory when it does not restore; nothing is created in ``run_dir``.
+    """
     config = read_config(run_dir)
-    env, env_params, policy, ppo, _ = build(config)
-    trainer = make_train(ppo, env, env_params, policy)
-    init = trainer.init if config.num_seeds == 1 else jax.vmap(trainer.init)
-    key = jax.random.PRNGKey(config.seed)
-    if config.num_seeds > 1:
-        key = jax.vmap(jax.random.PRNGKey)(jnp.arange(config.seed, config.seed + config.num_seeds))
-    like = jax.eval_shape(init, key)
-    ckpt = Checkpointer(run_dir, keep=config.keep_checkpoints)
+    ckpt = Checkpointer(run_dir, keep=config.keep_checkpoints, create=False)
     try:
+        if not ckpt.updates():
+            raise CheckpointError(f"{run_dir} has no checkpoint yet (no complete one under {ckpt.directory})")
         update = ckpt.latest() if update is None else int(update)
+        if update not in ckpt.updates():
+            raise CheckpointError(f"{run_dir} has no checkpoint of update {update} (it has {ckpt.updates()})")
+        env, env_params, policy, ppo, _ = build(config)
+        trainer = make_train(ppo, env, env_params, policy)
+        init = trainer.init if config.num_seeds == 1 else jax.vmap(trainer.init)
+        key = jax.random.PRNGKey(config.seed)
+        if config.num_seeds > 1:
+            key = jax.vmap(jax.random.PRNGKey)(jnp.arange(config.seed, config.seed + config.num_seeds))
+        like = jax.eval_shape(init, key)
         runner = ckpt.restore(like, update)
     finally:
         ckpt.close()
@@ -357,8 +368,11 @@ def load_run(run_dir: str, update: int | None = None) -> LoadedRun:
 
 
 def parse_args(argv=None) -> TrainConfig:
-    ap = argparse.ArgumentParser(prog="python -m fsaavn_jax.train", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    """The ``TrainConfig`` of the command line. Errors of the flags' syntax (an unknown flag, a
+    value that does not parse, a choice not offered, a malformed ``--sweep``) are one line naming
+    the flag, exit status 2; values are range-checked by ``run`` once the preset is filled in."""
+    ap = ErrorParser(prog="python -m fsaavn_jax.train", description=__doc__,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     for f in dataclasses.fields(TrainConfig):
         flags = ["--" + f.name.replace("_", "-"), *f.metadata.get("aliases", ())]
         kind = f.type if isinstance(f.type, type) else str(f.type)
@@ -372,7 +386,14 @@ def parse_args(argv=None) -> TrainConfig:
         caster = int if "int" in str(kind) else float if "float" in str(kind) else str
         ap.add_argument(*flags, type=caster, default=f.default, choices=f.metadata.get("choices"),
                         help=f.metadata["help"] + (f" (default: {f.default})" if f.default is not None else ""))
-    config = TrainConfig(**vars(ap.parse_args(argv)))
+    ap.add_argument("--debug", action="store_true",
+                    help="let errors through with their Python traceback (default: one line, fsaavn_jax: error: ...)")
+    ap.add_argument("--no-memory-check", action="store_true",
+                    help="train even when the memory estimate exceeds the machine's memory")
+    args = vars(ap.parse_args(argv))
+    args.pop("debug")
+    args.pop("no_memory_check")
+    config = TrainConfig(**args)
     try:
         parse_sweep(config.sweep, CONFIG_FIELDS)
     except ValueError as e:
@@ -392,20 +413,6 @@ CSV_FIELDS = ["seed", "update", "env_steps", "wall_s", "steps_per_s", "episodes"
               "total_loss", "pg_loss", "v_loss", "entropy", "approx_kl", "clip_frac", "reward_mean"]
 
 
-def _open_metrics(path: str, keep_through: int):
-    """metrics.csv for appending; on resume, rows after the restored update are dropped (they are
-    recomputed, identically, by the resumed run)."""
-    rows = []
-    if keep_through > 0 and os.path.exists(path):
-        with open(path, newline="") as fh:
-            rows = [r for r in csv.DictReader(fh) if int(r["update"]) <= keep_through]
-    fh = open(path, "w", newline="")
-    writer = csv.DictWriter(fh, fieldnames=CSV_FIELDS)
-    writer.writeheader()
-    writer.writerows(rows)
-    return fh, writer
-
-
 @dataclasses.dataclass(frozen=True)
 class _Variant:
     """One run directory that the program writes: the run itself, or one variant of a sweep."""
@@ -417,44 +424,85 @@ class _Variant:
 
 def _write_config(run_dir: str, config: TrainConfig) -> None:
     os.makedirs(run_dir, exist_ok=True)
-    with open(os.path.join(run_dir, "config.json"), "w") as fh:
-        json.dump(dataclasses.asdict(config), fh, indent=2)
+    write_json(os.path.join(run_dir, "config.json"), dataclasses.asdict(config))
 
 
-def _prepare(config: TrainConfig) -> tuple[str, list[_Variant], tuple[str, ...]]:
+def _has_checkpoint(run_dir: str) -> bool:
+    """Whether ``run_dir/checkpoints`` holds a complete checkpoint (orbax renames a checkpoint's
+    temporary directory to the bare update number only once it is complete)."""
+    folder = os.path.join(run_dir, "checkpoints")
+    return os.path.isdir(folder) and any(n.isdigit() for n in os.listdir(folder))
+
+
+def _holds_a_run(root: str) -> bool:
+    """A run (or sweep) directory with at least one complete checkpoint. One without is a run
+    stopped before its first checkpoint: the same command (or ``--resume``) starts it again."""
+    if _has_checkpoint(root):
+        return True
+    if is_sweep_dir(root):
+        try:
+            return any(_has_checkpoint(os.path.join(root, v["dir"])) for v in read_sweep(root)["variants"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return True  # an unreadable sweep.json: do not overwrite what may be a run
+    return False
+
+
+def _resume_dirs(config: TrainConfig) -> tuple[str, list[_Variant], tuple[str, ...]]:
+    """The run directories of ``--resume`` with their saved configs (validated, naming the file)."""
+    root = config.resume
+    if config.sweep:
+        raise UsageError("--sweep cannot be combined with --resume: a resumed sweep keeps the grid of its sweep.json")
+    if config.num_updates is not None and config.num_updates < 1:
+        raise UsageError(f"--num-updates must be a positive integer, got {config.num_updates}")
+    if not os.path.isdir(root):
+        raise UsageError(f"--resume {root}: no such directory")
+    if not is_sweep_dir(root) and not os.path.exists(os.path.join(root, "config.json")):
+        raise UsageError(f"--resume {root}: not a run directory (it has no config.json)")
+    if not os.access(root, os.W_OK | os.X_OK):
+        raise UsageError(f"--resume {root}: the run directory is not writable")
+    # The saved config rules; only the run's length may be extended.
+    longer = {"num_updates": config.num_updates} if config.num_updates else {}
+    saved = lambda d: dataclasses.replace(read_config(d), **longer, resume=d)  # noqa: E731
+    if not is_sweep_dir(root):
+        return root, [_Variant(saved(root), root, "")], ()
+    spec = read_sweep(root)
+    variants = [_Variant(saved(os.path.join(root, v["dir"])), os.path.join(root, v["dir"]), v["dir"])
+                for v in spec["variants"]]
+    return root, variants, tuple(spec["grid"])
+
+
+def _prepare(config: TrainConfig, log=print) -> tuple[str, list[_Variant], tuple[str, ...]]:
     """(the run directory, the run directories it trains, the swept fields) of a new or resumed run.
 
-    A new run's config.json (a sweep's sweep.json and its variants' config.json) is written here.
+    Every value is checked first (``config_check``; nothing is written for a refused command). A
+    new run's config.json (a sweep's sweep.json and its variants' config.json) is written here.
     """
     if config.resume:
-        if config.sweep:
-            raise ValueError("--sweep cannot be combined with --resume: a resumed sweep keeps the grid of its sweep.json")
-        # The saved config rules; only the run's length may be extended.
-        longer = {"num_updates": config.num_updates} if config.num_updates else {}
-        saved = lambda d: dataclasses.replace(read_config(d), **longer, resume=d)  # noqa: E731
-        if not is_sweep_dir(config.resume):
-            return config.resume, [_Variant(saved(config.resume), config.resume, "")], ()
-        spec = read_sweep(config.resume)
-        variants = [_Variant(saved(os.path.join(config.resume, v["dir"])), os.path.join(config.resume, v["dir"]),
-                             v["dir"]) for v in spec["variants"]]
-        return config.resume, variants, tuple(spec["grid"])
+        return _resume_dirs(config)
     config = resolve(config)
+    config_check.check(config)
     grid = parse_sweep(config.sweep, CONFIG_FIELDS)
     root = os.path.join(config.out, config.name)
-    if os.path.exists(os.path.join(root, "checkpoints")) or is_sweep_dir(root):
-        raise FileExistsError(f"{root} already holds a run; use --resume {root} or another --name")
-    if not grid:
-        _write_config(root, config)
-        return root, [_Variant(config, root, "")], ()
     if "distance_reward_scale" in grid and config.reward != "soundspaces":
-        raise ValueError(f"--sweep distance_reward_scale: the {config.reward} reward does not use it "
+        raise UsageError(f"--sweep distance_reward_scale: the {config.reward} reward does not use it "
                          "(--reward soundspaces does)")
     variants = []
     for values in grid_variants(grid):
         label = variant_dir_name(values)
-        variants.append(_Variant(dataclasses.replace(config, sweep=(), out=root, name=label, **values),
-                                 os.path.join(root, label), label))
-        _write_config(variants[-1].run_dir, variants[-1].config)
+        vc = dataclasses.replace(config, sweep=(), out=root, name=label, **values)
+        for field, what in config_check.problems(vc):
+            raise UsageError(f"--sweep {field}={values.get(field, getattr(vc, field))}: {field} {what}")
+        variants.append(_Variant(vc, os.path.join(root, label), label))
+    if _holds_a_run(root):
+        raise FileExistsError(f"{root} already holds a run; use --resume {root} or another --name")
+    if os.path.exists(os.path.join(root, "config.json")) or is_sweep_dir(root):
+        log(f"{root} holds a run stopped before its first checkpoint: starting it again")
+    config_check.check_paths(config)
+    if not grid:
+        _write_config(root, config)
+        return root, [_Variant(config, root, "")], ()
+    for v in variants:
+        _write_config(v.run_dir, v.config)
     write_sweep(root, dataclasses.asdict(config), grid, [(v.label, {f: getattr(v.config, f) for f in grid})
                                                          for v in variants])
     return root, variants, tuple(grid)
@@ -472,19 +520,53 @@ def _check_variants_agree(variants: list[_Variant], swept: tuple[str, ...]) -> N
                              "the variants of a sweep may differ only in the swept fields")
 
 
-def _common_checkpoint(ckpts: list[Checkpointer], variants: list[_Variant]) -> int:
-    """The newest update that every variant has a checkpoint of (a run stopped between the saves of
-    two variants resumes from the one before)."""
-    have = []
-    for ckpt, v in zip(ckpts, variants):
-        if not ckpt.updates():
-            raise FileNotFoundError(f"no checkpoint under {ckpt.directory}")
-        have.append(set(ckpt.updates()))
-    common = set.intersection(*have)
-    if not common:
-        raise FileNotFoundError(f"no update has a checkpoint in every variant of {os.path.dirname(variants[0].run_dir)}: "
-                                + "; ".join(f"{v.label}: {sorted(h)}" for v, h in zip(variants, have)))
-    return max(common)
+def _restore(ckpts: list[Checkpointer], variants: list[_Variant], like: list, log=print):
+    """(update, the states of every variant) from the newest update that every variant has a
+    checkpoint of *that restores*; (0, None) when no update has one in every variant (a run
+    stopped before its first complete checkpoint starts again from its initial state).
+
+    A checkpoint that does not restore, or whose update counter disagrees with its name, is
+    reported (its directory and why) and moved to ``bad_checkpoints/``; the next older common
+    update is tried. Checkpoints after the update restored are dropped: the run recomputes them.
+    A sweep stopped between the saves of two variants resumes from the update before.
+
+    Raises:
+      CheckpointError: there were common checkpoints but none restores (each is named, with why).
+    """
+    def counter(u, state):
+        got = int(np.asarray(state.update).ravel()[0])
+        return None if got == u else f"its update counter is {got}"
+
+    common = sorted(set.intersection(*(set(ck.updates()) for ck in ckpts)), reverse=True)
+    failures = []
+    for u in common:
+        states = []
+        for ck, shape in zip(ckpts, like):
+            try:
+                state = ck.restore(shape, u)
+                reason = counter(u, state)
+                if reason:
+                    raise CheckpointError(f"checkpoint {ck.path(u)} is inconsistent ({reason})")
+            except CheckpointError as e:
+                failures.append(str(e))
+                log(f"skipped {e}; moved it to {ck.set_aside(u)}")
+                break
+            states.append(state)
+        else:
+            _drop_after(ckpts, variants, u, log)
+            return u, states
+    if failures:
+        raise CheckpointError("no checkpoint restores: " + "; ".join(failures) + " (they were moved to "
+                              "bad_checkpoints/; --resume again starts the run from update 0)")
+    _drop_after(ckpts, variants, 0, log)
+    return 0, None
+
+
+def _drop_after(ckpts: list[Checkpointer], variants: list[_Variant], update: int, log) -> None:
+    for ck, v in zip(ckpts, variants):
+        dropped = ck.drop_after(update)  # recomputed (identically) from the update restored
+        if dropped:
+            log(f"{v.run_dir}: dropped the checkpoints of updates {dropped}, after the newest common one")
 
 
 class _RunLog:
@@ -492,13 +574,16 @@ class _RunLog:
 
     def __init__(self, run_dir: str, seeds: list[int], done_updates: int, steps_per_update: int):
         self.csv_path = os.path.join(run_dir, "metrics.csv")
-        self._fh, self._writer = _open_metrics(self.csv_path, done_updates)
-        # purge_step drops events a previous attempt logged after the restored checkpoint.
-        self._tb = {seed: SummaryWriter(os.path.join(run_dir, "tb", f"seed{seed}"),
-                                        purge_step=done_updates * steps_per_update or None) for seed in seeds}
+        self._csv = MetricsLog(self.csv_path, CSV_FIELDS, done_updates)
+        self._rows: list[dict] = []
+        # purge_step drops events a previous attempt logged after the restored checkpoint (or,
+        # for a run started again before its first checkpoint, all of them).
+        tb_root = os.path.join(run_dir, "tb")
+        purge = done_updates * steps_per_update if os.path.isdir(tb_root) else None
+        self._tb = {seed: SummaryWriter(os.path.join(tb_root, f"seed{seed}"), purge_step=purge) for seed in seeds}
 
     def write(self, row: dict) -> None:
-        self._writer.writerow(row)
+        self._rows.append(row)
         tb = self._tb[row["seed"]]
         for name in CSV_FIELDS[4:]:
             group = "metrics" if name in METRIC_NAMES or name == "episodes" else "train"
@@ -507,10 +592,12 @@ class _RunLog:
         tb.flush()
 
     def flush(self) -> None:
-        self._fh.flush()
+        """The chunk's rows onto disk, in one append (before the checkpoint of those updates)."""
+        self._csv.append(self._rows)
+        self._rows = []
 
     def close(self) -> None:
-        self._fh.close()
+        self._csv.close()
         for w in self._tb.values():
             w.close()
 
@@ -545,72 +632,112 @@ def _program(config: TrainConfig, variants: list[_Variant], env: AVNavEnv, env_p
     return program, members, start
 
 
-def run(config: TrainConfig) -> str:
+def run(config: TrainConfig, memory_check: bool = True) -> str:
     """Train (or resume) a run, a multi-seed run or a sweep; returns the run directory (a sweep's root).
 
     All three are one compiled program and one host loop: the program trains ``members.size``
     members (variants x seeds), and ``Members`` maps its state to each run directory's own.
+
+    Every value is checked before anything is built (``UsageError`` naming the flag, or
+    ``RunFileError`` naming a resumed run's file), and the memory the program needs is estimated
+    from shapes before anything is allocated (``memory_check``: refuse what cannot fit). SIGINT
+    and SIGTERM save a checkpoint of the last completed update and exit with status 130 / 143.
     """
+    with StopSignals() as signals:
+        return _run(config, signals, memory_check)
+
+
+def _run(config: TrainConfig, signals: StopSignals, memory_check: bool) -> str:
+    if not config.resume and config.name is None:
+        config = dataclasses.replace(config, name=resolve(config).name)  # one time stamp for the whole run
+    new_root = None if config.resume else os.path.join(config.out, config.name)
+    fresh = new_root is not None and not os.path.exists(new_root)
+    try:
+        return _train(config, signals, memory_check)
+    except (ValueError, OSError):
+        # A command refused before its first update (a value, the memory estimate, the scenes'
+        # data) leaves no run directory behind when it made it.
+        if fresh and os.path.isdir(new_root) and not _has_checkpoint(new_root):
+            shutil.rmtree(new_root, ignore_errors=True)
+        raise
+
+
+def _train(config: TrainConfig, signals: StopSignals, memory_check: bool) -> str:
     root, variants, swept = _prepare(config)
     _check_variants_agree(variants, swept)
     config = variants[0].config  # every field the variants share
     sweep = bool(swept)
-    env, env_params, where = build_env(config)
     seeds = list(range(config.seed, config.seed + config.num_seeds))
-    program, members, start = _program(config, variants, env, env_params)
-    if sweep:
-        print(f"sweep {root}: {len(variants)} variants ({'; '.join(v.label for v in variants)}) x {len(seeds)} "
-              f"seed(s) = {members.size} members in one program")
-    print(f"run {root}: {program.policy.config.name}, {config.num_envs} envs x {config.num_steps} steps x "
-          f"{config.num_updates} updates, on {where}")
-
-    ckpts = [Checkpointer(v.run_dir, keep=config.keep_checkpoints) for v in variants]
-    if config.resume:
-        update = _common_checkpoint(ckpts, variants)
-        for ck, v in zip(ckpts, variants):
-            dropped = ck.drop_after(update)  # recomputed (identically) from the common update
-            if dropped:
-                print(f"{v.run_dir}: dropped the checkpoints of updates {dropped}, after the newest common one")
-        states = [ck.restore(start(v, abstract=True), update) for ck, v in zip(ckpts, variants)]
-    else:
-        states = [start(v) for v in variants]
-    runner = members.join(states)
-    done_updates = int(np.asarray(runner.update).ravel()[0])
-    if config.resume:
-        print(f"resumed from the checkpoint of update {done_updates}" + (" of every variant" if sweep else ""))
-    if members.size == 1:
-        chunk = program.chunk
-    else:  # one program trains every member: vmap over the leading member axis of the runner state
-        chunk = jax.jit(lambda r, k: jax.vmap(lambda one: program.chunk(one, k))(r), static_argnums=1)
-    if jax.device_count() > 1:
-        if members.size == 1 and config.num_envs % jax.device_count() == 0:
-            runner = shard_runner(runner)
-            print(f"data parallel: {config.num_envs} environments over {jax.device_count()} devices")
-        else:
-            print(f"note: using one of {jax.device_count()} devices ({config.num_envs} environments, "
-                  f"{members.size} members: data parallelism needs one member and envs that split evenly)")
-    t0 = time.perf_counter()
-    print("compiling the training program...", end=" ", flush=True)
-    chunk.lower(runner, min(config.updates_per_chunk, config.num_updates)).compile()
-    print(f"{time.perf_counter() - t0:.1f} s")
+    ckpts: list[Checkpointer] = []
+    logs: list[_RunLog] = []
+    runner = None  # the state of the last completed update, once there is one
+    done_updates = start_update = 0
+    saved_where = root
 
     def save(update: int, state) -> None:
         """A checkpoint of ``update`` in every run directory, each of its own part of ``state``."""
         for ckpt, part in zip(ckpts, members.split(state)):
             ckpt.save(update, part)
 
-    def who(m: int) -> str:
-        v, s = members.variant_seed(m)
-        return f"{variants[v].label} seed {seeds[s]}" if sweep else f"seed {seeds[s]}"
-
-    saved_where = f"the checkpoints/ of every variant under {root}" if sweep else ckpts[0].directory
-    steps_per_update = config.num_envs * config.num_steps
-    steps_per_member_update = members.size * steps_per_update  # the bar counts every member's steps
-    logs = [_RunLog(v.run_dir, seeds, done_updates, steps_per_update) for v in variants]
-    bar = tqdm(total=config.num_updates * steps_per_member_update, initial=done_updates * steps_per_member_update,
-               unit="step", unit_scale=True, desc="train", file=sys.stdout, mininterval=1.0)
-    t_start = time.perf_counter()
+    bar = None
     try:
+        env, env_params, where = build_env(config)
+        program, members, start = _program(config, variants, env, env_params)
+        like = [start(v, abstract=True) for v in variants]  # shapes only: nothing allocated yet
+        if memory_check:
+            joined = jax.eval_shape(members.join, like) if members.size > 1 else like[0]
+            est = estimate(joined, config.num_steps, config.num_minibatches)
+            scale = "--num-envs / --num-steps / --image-size" + (" / --num-seeds" if members.size > 1 else "")
+            check_memory(est, f"{scale} ({config.num_envs} x {config.num_steps}, {config.image_size} px, "
+                              f"{members.size} member(s))")
+        if sweep:
+            print(f"sweep {root}: {len(variants)} variants ({'; '.join(v.label for v in variants)}) x {len(seeds)} "
+                  f"seed(s) = {members.size} members in one program")
+        print(f"run {root}: {program.policy.config.name}, {config.num_envs} envs x {config.num_steps} steps x "
+              f"{config.num_updates} updates, on {where}")
+
+        ckpts.extend(Checkpointer(v.run_dir, keep=config.keep_checkpoints) for v in variants)
+        saved_where = f"the checkpoints/ of every variant under {root}" if sweep else ckpts[0].directory
+        states = None
+        if config.resume:
+            start_update, states = _restore(ckpts, variants, like)
+            if states is None:
+                print(f"{root} has no complete checkpoint" + (" common to every variant" if sweep else "")
+                      + ": starting from update 0 with its saved config")
+        if start_update > config.num_updates:
+            raise UsageError(f"--num-updates {config.num_updates} is below the {start_update} updates {root} has done "
+                             "(its newest checkpoint); give at least that to continue it")
+        runner = members.join(states if states is not None else [start(v) for v in variants])
+        done_updates = start_update = int(np.asarray(runner.update).ravel()[0])
+        if config.resume and states is not None:
+            print(f"resumed from the checkpoint of update {done_updates}" + (" of every variant" if sweep else ""))
+        if members.size == 1:
+            chunk = program.chunk
+        else:  # one program trains every member: vmap over the leading member axis of the runner state
+            chunk = jax.jit(lambda r, k: jax.vmap(lambda one: program.chunk(one, k))(r), static_argnums=1)
+        if jax.device_count() > 1:
+            if members.size == 1 and config.num_envs % jax.device_count() == 0:
+                runner = shard_runner(runner)
+                print(f"data parallel: {config.num_envs} environments over {jax.device_count()} devices")
+            else:
+                print(f"note: using one of {jax.device_count()} devices ({config.num_envs} environments, "
+                      f"{members.size} members: data parallelism needs one member and envs that split evenly)")
+        t0 = time.perf_counter()
+        print("compiling the training program...", end=" ", flush=True)
+        chunk.lower(runner, min(config.updates_per_chunk, config.num_updates)).compile()
+        print(f"{time.perf_counter() - t0:.1f} s")
+
+        def who(m: int) -> str:
+            v, s = members.variant_seed(m)
+            return f"{variants[v].label} seed {seeds[s]}" if sweep else f"seed {seeds[s]}"
+
+        steps_per_update = config.num_envs * config.num_steps
+        steps_per_member_update = members.size * steps_per_update  # the bar counts every member's steps
+        with signals.deferred():  # metrics.csv is repaired and rewritten atomically; let that finish
+            logs.extend(_RunLog(v.run_dir, seeds, done_updates, steps_per_update) for v in variants)
+        bar = tqdm(total=config.num_updates * steps_per_member_update, initial=done_updates * steps_per_member_update,
+                   unit="step", unit_scale=True, desc="train", file=sys.stdout, mininterval=1.0)
+        t_start = time.perf_counter()
         while done_updates < config.num_updates:
             to_ckpt = config.checkpoint_every - done_updates % config.checkpoint_every
             k = min(config.updates_per_chunk, config.num_updates - done_updates, to_ckpt)
@@ -618,39 +745,53 @@ def run(config: TrainConfig) -> str:
             new_runner, metrics = chunk(runner, k)
             metrics = jax.device_get(metrics)
             dt = time.perf_counter() - t0
-            per_member = [chunk_summary(members.member(metrics, m)) for m in range(members.size)]
-            bad = [m for m, (losses, _) in enumerate(per_member) if not np.isfinite(losses["total_loss"])]
-            if bad:
-                save(done_updates, runner)  # the last good state
-                raise FloatingPointError(
-                    f"non-finite loss ({', '.join(who(m) for m in bad)}) in updates {done_updates + 1}.."
-                    f"{done_updates + k}; stopped. The last good state is the checkpoint of update {done_updates} "
-                    f"in {saved_where}"
-                )
-            runner, done_updates = new_runner, done_updates + k
-            for m, (losses, paper) in enumerate(per_member):
-                v, s = members.variant_seed(m)
-                logs[v].write({
-                    "seed": seeds[s], "update": done_updates, "env_steps": done_updates * steps_per_update,
-                    "wall_s": round(time.perf_counter() - t_start, 3),
-                    # the whole program's rate: all members (seeds and variants) together
-                    "steps_per_s": round(k * steps_per_member_update / dt, 1),
-                    "episodes": paper["episodes"], **{m_: paper.get(m_, float("nan")) for m_ in METRIC_NAMES},
-                    **{f: losses[f] for f in CSV_FIELDS if f in losses},
-                })
-            for log in logs:
-                log.flush()
-            if done_updates % config.checkpoint_every == 0 or done_updates == config.num_updates:
-                save(done_updates, runner)
+            # From here to the end of the checkpoint's save a signal waits (StopSignals.deferred):
+            # the state, metrics.csv and the checkpoints move on together.
+            with signals.deferred():
+                per_member = [chunk_summary(members.member(metrics, m)) for m in range(members.size)]
+                bad = [m for m, (losses, _) in enumerate(per_member) if not np.isfinite(losses["total_loss"])]
+                if bad:
+                    save(done_updates, runner)  # the last good state
+                    raise FloatingPointError(
+                        f"non-finite loss ({', '.join(who(m) for m in bad)}) in updates {done_updates + 1}.."
+                        f"{done_updates + k}; stopped. The last good state is the checkpoint of update "
+                        f"{done_updates} in {saved_where}"
+                    )
+                runner, done_updates = new_runner, done_updates + k
+                for m, (losses, paper) in enumerate(per_member):
+                    v, s = members.variant_seed(m)
+                    logs[v].write({
+                        "seed": seeds[s], "update": done_updates, "env_steps": done_updates * steps_per_update,
+                        "wall_s": round(time.perf_counter() - t_start, 3),
+                        # the whole program's rate: all members (seeds and variants) together
+                        "steps_per_s": round(k * steps_per_member_update / dt, 1),
+                        "episodes": paper["episodes"], **{m_: paper.get(m_, float("nan")) for m_ in METRIC_NAMES},
+                        **{f: losses[f] for f in CSV_FIELDS if f in losses},
+                    })
+                for log in logs:
+                    log.flush()  # on disk before the checkpoint: metrics.csv never lags the checkpoints
+                if done_updates % config.checkpoint_every == 0 or done_updates == config.num_updates:
+                    save(done_updates, runner)
             bar.update(k * steps_per_member_update)
             mean = lambda m: np.mean([p.get(m, np.nan) for _, p in per_member])  # noqa: E731
             bar.set_postfix(ret=f"{mean('R_mean'):.2f}", SRT=f"{mean('SRT'):.2f}", refresh=False)
-    except KeyboardInterrupt:
-        bar.close()
-        save(done_updates, runner)
-        print(f"\ninterrupted: saved the checkpoint of update {done_updates}"
-              f"{' of every variant' if sweep else ''}; continue with --resume {root}")
-        raise SystemExit(130)
+    except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM (signals.Interrupted)
+        if bar is not None:
+            bar.close()
+        status = e.exit_status if isinstance(e, Interrupted) else 130
+        what = f"interrupted ({e.name})" if isinstance(e, Interrupted) else "interrupted"
+        if runner is not None and done_updates > start_update and ckpts:
+            with signals.deferred(raise_pending=False):  # a second signal does not cut the save short
+                save(done_updates, runner)
+            print(f"\n{what}: saved the checkpoint of update {done_updates}"
+                  f"{' of every variant' if sweep else ''}; continue with --resume {root}", flush=True)
+        elif start_update:
+            print(f"\n{what} before update {start_update + 1}: the checkpoint of update {start_update} is kept; "
+                  f"continue with --resume {root}", flush=True)
+        else:
+            print(f"\n{what} before the first update: nothing to save; start it again with --resume {root}",
+                  flush=True)
+        raise SystemExit(status)
     finally:
         for log in logs:
             log.close()
@@ -663,7 +804,12 @@ def run(config: TrainConfig) -> str:
 
 
 def main(argv=None):
-    run(parse_args(argv))
+    """The command line (``python -m fsaavn_jax.train --help``); errors are one line (see
+    ``cli_errors.run_cli``) unless ``--debug``."""
+    def train(args):
+        run(parse_args(args), memory_check="--no-memory-check" not in args)
+
+    run_cli(train, argv)
 
 
 if __name__ == "__main__":

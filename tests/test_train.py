@@ -7,6 +7,7 @@ import os
 import numpy as np
 import pytest
 
+from fsaavn_jax.cli_errors import UsageError
 from fsaavn_jax.metrics import METRIC_NAMES
 from fsaavn_jax.train import TrainConfig, parse_args, resolve, run
 
@@ -106,7 +107,7 @@ def test_resume_continues_exactly(tmp_path):
         assert ra["total_loss"] == rb["total_loss"] and ra["SRT"] == rb["SRT"]
     with pytest.raises(FileExistsError, match="--resume"):
         run(_blind_smoke(tmp_path, "split", "--num-updates", "2"))
-    with pytest.raises(FileNotFoundError, match="config.json"):
+    with pytest.raises(UsageError, match="--resume .*nothing: no such directory"):
         run(parse_args(["--resume", str(tmp_path / "nothing")]))
 
 

@@ -1,0 +1,103 @@
+"""A memory estimate of a training program, made from shapes before anything is allocated.
+
+``estimate(like, num_envs, num_steps, num_minibatches)`` works on the *abstract* runner state
+(``jax.eval_shape`` of the init: shapes and dtypes only) of one program and adds up:
+
+* the runner state itself (parameters, Adam's two moments, the environments' states, their
+  current observations, the GRU states), held twice while a chunk runs (input and output);
+* the rollout: ``num_steps`` transitions of every environment, each one observation plus a few
+  scalars, kept for the PPO epochs;
+* the activations of one minibatch's backward pass: ``ACTIVATION_FACTOR`` times the bytes of its
+  observations (the encoders' feature maps and im2col patches are a few times their input).
+
+``check_memory`` compares it with the memory of the device that runs the program (a GPU's
+``bytes_limit``; on a CPU the machine's MemTotal and MemAvailable) and refuses a program that
+cannot fit, or warns when it would take most of what is free. The factor and the fixed overhead
+were measured on the tiny preset (docs/training.md, "Reliability": peak RSS against the estimate);
+it is an estimate, good to a factor of about two, meant to catch a ``--num-envs 100000``
+before it allocates, not to plan a machine to the last gigabyte.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+
+import jax
+import numpy as np
+
+from fsaavn_jax.cli_errors import UsageError
+
+ACTIVATION_FACTOR = 8.0
+# The Python process, JAX/XLA runtime and compiled code on a CPU, before any training array.
+BASE_BYTES = 1.0e9
+
+
+def tree_bytes(tree) -> int:
+    """Bytes of a pytree of arrays or ``ShapeDtypeStruct``s."""
+    return int(sum(math.prod(x.shape) * np.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(tree)))
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    state: int  # bytes of the runner state (all members)
+    rollout: int  # the rollout's transitions
+    activations: int  # one minibatch's backward pass
+    base: int
+
+    @property
+    def total(self) -> int:
+        return 2 * self.state + self.rollout + self.activations + self.base
+
+
+def estimate(like, num_steps: int, num_minibatches: int) -> Estimate:
+    """The estimate for the abstract runner state ``like``. A leading member axis (seeds,
+    sweep variants), if any, is in its shapes, so every figure covers all members."""
+    obs = tree_bytes(like.obs)  # [members..., E, ...]: one observation of every environment
+    envs = math.prod(like.first.shape)  # bool[members..., E]
+    # Per transition and env, besides the observation: first, action, log_prob, value, reward,
+    # done and the measurements, 4 bytes or less each.
+    rollout = num_steps * (obs + 64 * envs)
+    activations = int(ACTIVATION_FACTOR * num_steps * obs / num_minibatches)
+    return Estimate(state=tree_bytes(like), rollout=int(rollout), activations=activations, base=int(BASE_BYTES))
+
+
+def device_memory() -> tuple[str, int | None, int | None]:
+    """(what, total bytes, available bytes) of the memory the default device computes in."""
+    dev = jax.devices()[0]
+    if dev.platform != "cpu":
+        stats = dev.memory_stats() or {}
+        limit = stats.get("bytes_limit")
+        used = stats.get("bytes_in_use", 0)
+        return f"{dev.device_kind} memory", limit, None if limit is None else limit - used
+    total = avail = None
+    try:
+        with open("/proc/meminfo") as fh:
+            info = {ln.split(":")[0]: int(ln.split()[1]) * 1024 for ln in fh if ln.split()[1:2]}
+        total, avail = info.get("MemTotal"), info.get("MemAvailable")
+    except (OSError, ValueError, IndexError):
+        try:
+            total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+        except (ValueError, OSError, AttributeError):
+            pass
+    return "the machine's memory", total, avail
+
+
+def _gb(n: int) -> str:
+    return f"{n / 1e9:.1f} GB"
+
+
+def check_memory(est: Estimate, scale_flags: str, log=print) -> None:
+    """Refuse (``UsageError``) a program whose estimate exceeds the device's memory; warn (through
+    ``log``) when it exceeds 80 % of what is available now. ``scale_flags`` names the flags that
+    set the size, for the message."""
+    what, total, avail = device_memory()
+    need = est.total
+    detail = (f"state {_gb(est.state)} (x2), rollout {_gb(est.rollout)}, backward pass {_gb(est.activations)}, "
+              f"runtime {_gb(est.base)}")
+    if total is not None and need > total:
+        raise UsageError(f"{scale_flags}: the training program needs about {_gb(need)} ({detail}), more than "
+                         f"{what} ({_gb(total)}); use smaller values (or --no-memory-check to try anyway)")
+    if avail is not None and need > 0.8 * avail:
+        log(f"warning: the training program needs about {_gb(need)} ({detail}); {_gb(avail)} of {what} is free now")

@@ -1,0 +1,461 @@
+"""Issue 15: what every kind of stop, corrupt file and bad value leaves behind.
+
+* every CLI value is refused before anything is built, in one line naming the flag, exit 2, and
+  no run directory is left behind; ``--debug`` lets the exception through;
+* config.json / metrics.csv / checkpoint corruption: errors name the file; metrics.csv is
+  repaired (torn row dropped, later rows trimmed) and rewritten atomically; resume falls back to
+  the newest checkpoint that restores, naming the one skipped and why;
+* signals, through a subprocess on the tiny preset: SIGTERM saves, prints one line, exits 143 and
+  resumes bitwise; a run stopped before its first checkpoint starts again;
+* the memory estimate refuses ``--num-envs 100000`` before allocating.
+"""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from fsaavn_jax import train as train_mod
+from fsaavn_jax.checkpoint import Checkpointer, CheckpointError
+from fsaavn_jax.cli_errors import UsageError
+from fsaavn_jax.run_files import MetricsLog, RunFileError, read_metrics
+from fsaavn_jax.train import CSV_FIELDS, main, parse_args, run
+
+TINY = ["--preset", "tiny", "--updates-per-chunk", "2", "--checkpoint-every", "2"]
+
+
+def _cli(capsys, argv):
+    """(exit status, stderr) of ``python -m fsaavn_jax.train argv``, run in this process."""
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    return info.value.code, capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------ CLI values
+BAD_VALUES = [
+    (["--num-envs", "-1"], "--num-envs must be a positive integer, got -1"),
+    (["--num-envs", "0"], "--num-envs must be a positive integer, got 0"),
+    (["--num-updates", "-5"], "--num-updates must be a positive integer, got -5"),
+    (["--num-updates", "0"], "--num-updates must be a positive integer, got 0"),
+    (["--image-size", "0"], "--image-size must be a positive integer, got 0"),
+    (["--image-size", "-64"], "--image-size must be a positive integer, got -64"),
+    (["--image-size", "20"], "--image-size must be at least 36 for the cnn visual encoder, got 20"),
+    (["--num-steps", "0"], "--num-steps must be a positive integer, got 0"),
+    (["--checkpoint-every", "0"], "--checkpoint-every must be a positive integer, got 0"),
+    (["--num-seeds", "0"], "--num-seeds must be a positive integer, got 0"),
+    (["--hidden-size", "0"], "--hidden-size must be a positive integer, got 0"),
+    (["--lr", "-1"], "--lr must be positive, got -1.0"),
+    (["--lr", "0"], "--lr must be positive, got 0.0"),
+    (["--lr", "nan"], "--lr must be a finite number, got nan"),
+    (["--max-episode-steps", "0"], "--max-episode-steps must be a positive integer, got 0"),
+    (["--updates-per-chunk", "0"], "--updates-per-chunk must be a positive integer, got 0"),
+    (["--keep-checkpoints", "0"], "--keep-checkpoints must be a positive integer, got 0"),
+    (["--update-epochs", "0"], "--update-epochs must be a positive integer, got 0"),
+    (["--total-steps", "-3"], "--total-steps must be a positive integer, got -3"),
+    (["--num-scenes", "0"], "--num-scenes must be a positive integer, got 0"),
+    (["--encoder-chunk", "-1"], "--encoder-chunk must be 0 or more, got -1"),
+    (["--encoder-chunk", "7"], "--encoder-chunk must divide a minibatch's 512 samples"),
+    (["--seed", "-1"], "--seed must be 0 or more, got -1"),
+    (["--gamma", "1.5"], "--gamma must lie in [0, 1], got 1.5"),
+    (["--gae-lambda", "-0.1"], "--gae-lambda must lie in [0, 1], got -0.1"),
+    (["--p-move", "2"], "--p-move must lie in [0, 1], got 2.0"),
+    (["--clip-eps", "0"], "--clip-eps must be positive, got 0.0"),
+    (["--max-grad-norm", "-1"], "--max-grad-norm must be positive, got -1.0"),
+    (["--ent-coef", "-0.1"], "--ent-coef must be 0 or more, got -0.1"),
+    (["--vf-coef", "inf"], "--vf-coef must be a finite number, got inf"),
+    (["--distance-reward-scale", "nan"], "--distance-reward-scale must be a finite number, got nan"),
+    (["--num-minibatches", "3"], "--num-minibatches must divide --num-envs (16)"),
+    (["--num-minibatches", "0"], "--num-minibatches must be a positive integer, got 0"),
+    (["--scenes", "procedural"], "--preset tiny trains in its own text room; --scenes procedural does not apply"),
+    (["--name", "a/b"], "--name must be one directory name (no '/'), got 'a/b'"),
+    (["--num-envs", "x"], "argument --num-envs: invalid int value: 'x'"),
+    (["--fusion", "nope"], "argument --fusion: invalid choice: 'nope'"),
+    (["--sweep", "lr=-1,1e-3"], "--sweep lr=-1.0: lr must be positive, got -1.0"),
+    (["--sweep", "hidden_size=1,2"], "--sweep 'hidden_size=1,2': hidden_size cannot vary inside one program"),
+]
+
+
+@pytest.mark.parametrize("flags,message", BAD_VALUES, ids=[" ".join(f) for f, _ in BAD_VALUES])
+def test_every_bad_value_is_one_line_naming_the_flag(flags, message, tmp_path, capsys):
+    status, err = _cli(capsys, [*TINY, "--out", str(tmp_path / "out"), "--name", "r", *flags])
+    assert status == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("fsaavn_jax: error: ") and message in lines[0], err
+    assert "Traceback" not in err
+    assert not (tmp_path / "out" / "r").exists()  # nothing left behind
+
+
+def test_debug_lets_the_exception_through(tmp_path):
+    with pytest.raises(UsageError, match="--num-envs must be a positive integer"):
+        main([*TINY, "--out", str(tmp_path), "--num-envs", "0", "--debug"])
+
+
+def test_path_errors_name_the_flag(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    status, err = _cli(capsys, [*TINY, "--out", str(tmp_path / "file")])
+    assert status == 2 and "fsaavn_jax: error: --out" in err and "is not a directory" in err
+    status, err = _cli(capsys, ["--resume", str(tmp_path / "nothing")])
+    assert status == 2 and f"--resume {tmp_path / 'nothing'}: no such directory" in err
+    status, err = _cli(capsys, ["--resume", str(tmp_path)])
+    assert status == 2 and "not a run directory (it has no config.json)" in err
+    status, err = _cli(capsys, ["--preset", "smoke", "--data-dir", str(tmp_path), "--out", str(tmp_path)])
+    assert status == 2 and "holds no metadata/ folder" in err
+    status, err = _cli(capsys, ["--preset", "smoke", "--data-dir", str(tmp_path / "nope"), "--out", str(tmp_path)])
+    assert status == 2 and "--data-dir" in err and "is not a directory" in err
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only directories")
+def test_read_only_out_is_one_line(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        status, err = _cli(capsys, [*TINY, "--out", str(ro)])
+    finally:
+        ro.chmod(0o755)
+    assert status == 2 and f"--out {ro}: cannot write the run directory" in err
+
+
+def test_read_only_out_mount_is_one_line(capsys):
+    # /proc refuses new directories even to root: the error the command sees on a read-only mount.
+    status, err = _cli(capsys, [*TINY, "--out", "/proc/fsaavn-test", "--name", "r"])
+    assert status == 2 and "fsaavn_jax: error: --out /proc/fsaavn-test: cannot write the run directory" in err
+
+
+def test_memory_estimate_refuses_before_allocating(tmp_path, capsys):
+    t0 = time.perf_counter()
+    status, err = _cli(capsys, [*TINY, "--out", str(tmp_path), "--name", "big", "--num-envs", "100000"])
+    assert status == 2 and "the training program needs about" in err and "--num-envs" in err
+    assert "--no-memory-check" in err and time.perf_counter() - t0 < 60
+    assert not (tmp_path / "big").exists()
+
+
+# ------------------------------------------------------------------------------ config.json
+def _fake_run(tmp_path, **changes):
+    """A run directory with the tiny preset's config.json, edited."""
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    cfg = json.loads(json.dumps(train_mod.dataclasses.asdict(train_mod.resolve(parse_args(
+        [*TINY, "--out", str(tmp_path), "--name", "run"])))))
+    cfg.update(changes)
+    (run_dir / "config.json").write_text(json.dumps(cfg))
+    return run_dir
+
+
+@pytest.mark.parametrize("content,message", [
+    (b'{"num_envs": ', "is not valid JSON"),
+    (b"\xff\xfe{}", "is not UTF-8 text"),
+    (b"[1, 2]", "expected a JSON object of config fields"),
+])
+def test_garbled_config_json_names_the_file(tmp_path, capsys, content, message):
+    run_dir = _fake_run(tmp_path)
+    (run_dir / "config.json").write_bytes(content)
+    status, err = _cli(capsys, ["--resume", str(run_dir)])
+    assert status == 2 and f"{run_dir}/config.json" in err and message in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("num_envs", "sixteen", "num_envs must be an integer, got 'sixteen'"),
+    ("num_envs", -2, "num_envs must be a positive integer, got -2"),
+    ("lr", "fast", "lr must be a number, got 'fast'"),
+    ("fusion", "bogus", "fusion must be one of"),
+    ("anneal_lr", 1, "anneal_lr must be true or false, got 1"),
+    ("bogus_field", 3, "has fields this version does not know: ['bogus_field']"),
+])
+def test_bad_config_json_values_name_file_and_field(tmp_path, capsys, field, value, message):
+    run_dir = _fake_run(tmp_path, **{field: value})
+    status, err = _cli(capsys, ["--resume", str(run_dir)])
+    assert status == 2 and f"{run_dir}/config.json" in err and message in err, err
+
+
+# ------------------------------------------------------------------------------- metrics.csv
+def _row(update, seed=0):
+    return {f: 0.5 for f in CSV_FIELDS} | {"seed": seed, "update": update, "env_steps": update * 10}
+
+
+def _write_rows(path, updates, tail=""):
+    log = MetricsLog(str(path), CSV_FIELDS, keep_through=0)
+    log.append([_row(u) for u in updates])
+    log.close()
+    if tail:
+        with open(path, "a") as fh:
+            fh.write(tail)
+
+
+def test_metrics_torn_row_is_dropped_and_later_rows_trimmed(tmp_path):
+    path = tmp_path / "metrics.csv"
+    _write_rows(path, [2, 4, 6], tail="0,8,80,0.5,0.")  # a kill in the middle of an append
+    notes = []
+    log = MetricsLog(str(path), CSV_FIELDS, keep_through=4, log=notes.append)
+    log.close()
+    rows, _ = read_metrics(str(path), CSV_FIELDS)
+    assert [r["update"] for r in rows] == ["2", "4"]
+    assert any("torn last row" in n for n in notes) and any("trimmed 1 row(s) after update 4" in n for n in notes)
+    assert path.read_text().endswith("\n") and "\n\n" not in path.read_text()
+
+
+def test_metrics_are_never_shrunk_below_the_checkpoint(tmp_path):
+    path = tmp_path / "metrics.csv"
+    _write_rows(path, [2, 4])
+    notes = []
+    MetricsLog(str(path), CSV_FIELDS, keep_through=6, log=notes.append).close()
+    assert [r["update"] for r in read_metrics(str(path), CSV_FIELDS)[0]] == ["2", "4"]
+    assert any("rows of updates 5..6 are missing" in n for n in notes)
+
+
+def test_metrics_rewrite_is_atomic(tmp_path, monkeypatch):
+    """A kill during the rewrite on resume (simulated: the rename never happens) leaves the old
+    file whole, not the 0 bytes that cost a resumed run its history."""
+    path = tmp_path / "metrics.csv"
+    _write_rows(path, [2, 4, 6])
+    before = path.read_bytes()
+
+    def killed(src, dst):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        MetricsLog(str(path), CSV_FIELDS, keep_through=2)
+    assert path.read_bytes() == before
+    assert sorted(os.listdir(tmp_path)) == ["metrics.csv"]  # no temporary file left
+
+
+@pytest.mark.parametrize("content,message", [
+    (lambda ok: ok.replace("seed,update", "sed,update"), "line 1 is not the metrics header"),
+    (lambda ok: ok.replace("\n0,2,", "\n0,two,", 1), "line 2: update 'two' / seed '0' are not integers"),
+    (lambda ok: ok.replace("\n0,2,", "\n0,2,9,", 1), f"line 2: {len(CSV_FIELDS) + 1} columns instead of {len(CSV_FIELDS)}"),
+])
+def test_garbled_metrics_name_file_and_line(tmp_path, content, message):
+    path = tmp_path / "metrics.csv"
+    _write_rows(path, [2, 4])
+    path.write_text(content(path.read_text()))
+    with pytest.raises(RunFileError) as info:
+        MetricsLog(str(path), CSV_FIELDS, keep_through=4)
+    assert str(path) in str(info.value) and message.split(": ", 1)[-1] in str(info.value)
+
+
+# ------------------------------------------------------------------------------- checkpoints
+@jax.tree_util.register_dataclass
+@train_mod.dataclasses.dataclass
+class _State:
+    w: jax.Array
+    update: jax.Array
+
+
+def _saved(tmp_path, updates=(2, 4)):
+    ck = Checkpointer(str(tmp_path), keep=3)
+    for u in updates:
+        w = np.random.default_rng(u).standard_normal((3, 64, 64)).astype(np.float32)  # incompressible
+        w[0, 0, 0] = u
+        ck.save(u, _State(w=w, update=np.int32(u)))
+    return ck
+
+
+def _biggest_file(folder):
+    files = [os.path.join(d, f) for d, _, fs in os.walk(folder) for f in fs]
+    return max(files, key=os.path.getsize)
+
+
+def _corrupt(ck, update, how):
+    step = os.path.join(ck.directory, str(update), "default")
+    if how == "truncated data":
+        f = _biggest_file(os.path.join(step, "ocdbt.process_0", "d"))
+        os.truncate(f, os.path.getsize(f) // 2)
+    elif how == "garbled _METADATA":
+        open(os.path.join(step, "_METADATA"), "wb").write(b"\xff\xfe garbage")
+    elif how == "garbled manifest":
+        open(os.path.join(step, "manifest.ocdbt"), "wb").write(b"garbage")
+
+
+@pytest.mark.parametrize("how", ["truncated data", "garbled _METADATA", "garbled manifest"])
+def test_corrupt_newest_checkpoint_falls_back_naming_it(tmp_path, how):
+    ck = _saved(tmp_path)
+    _corrupt(ck, 4, how)
+    like = _State(w=jax.ShapeDtypeStruct((3, 64, 64), np.float32), update=jax.ShapeDtypeStruct((), np.int32))
+    with pytest.raises(CheckpointError) as info:
+        ck.restore(like, 4)
+    assert os.path.join(ck.directory, "4") in str(info.value) and "\n" not in str(info.value)
+    said = []
+    update, states = train_mod._restore([ck], [None], [like], log=said.append)
+    assert update == 2 and float(states[0].w[0, 0, 0]) == 2.0
+    assert len(said) == 1 and said[0].startswith(f"skipped checkpoint {ck.directory}/4 does not restore (")
+    assert ck.updates() == [2] and os.path.isdir(tmp_path / "bad_checkpoints" / "4")
+    ck.close()
+
+
+def test_inconsistent_checkpoint_is_skipped(tmp_path):
+    ck = Checkpointer(str(tmp_path))
+    ck.save(2, _State(w=np.zeros(2, np.float32), update=np.int32(2)))
+    ck.save(4, _State(w=np.zeros(2, np.float32), update=np.int32(3)))  # wrongly labelled
+    like = _State(w=jax.ShapeDtypeStruct((2,), np.float32), update=jax.ShapeDtypeStruct((), np.int32))
+    said = []
+    assert train_mod._restore([ck], [None], [like], log=said.append)[0] == 2
+    assert "its update counter is 3" in said[0]
+    ck.close()
+
+
+def test_no_checkpoint_restores_is_an_error_naming_each(tmp_path):
+    ck = _saved(tmp_path)
+    _corrupt(ck, 2, "garbled _METADATA")
+    _corrupt(ck, 4, "garbled manifest")
+    like = _State(w=jax.ShapeDtypeStruct((3, 64, 64), np.float32), update=jax.ShapeDtypeStruct((), np.int32))
+    with pytest.raises(CheckpointError, match="no checkpoint restores") as info:
+        train_mod._restore([ck], [None], [like], log=lambda s: None)
+    assert f"{ck.directory}/4" in str(info.value) and f"{ck.directory}/2" in str(info.value)
+    # ... and they are out of the way: resuming again starts the run from update 0.
+    assert train_mod._restore([ck], [None], [like], log=lambda s: None) == (0, None)
+    ck.close()
+
+
+def test_keep_zero_checkpoints_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="keep must be at least 1"):
+        Checkpointer(str(tmp_path), keep=0)
+
+
+def test_reading_checkpoints_creates_nothing(tmp_path):
+    ck = Checkpointer(str(tmp_path), create=False)
+    assert ck.updates() == [] and ck.latest() is None
+    ck.close()
+    assert not (tmp_path / "checkpoints").exists()
+
+
+# ------------------------------------------------------------------------------- evaluate CLI
+def _eval_cli(capsys, argv):
+    from fsaavn_jax.evaluate import main as eval_main
+
+    with pytest.raises(SystemExit) as info:
+        eval_main(argv)
+    return info.value.code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flags,message", [
+    (["--episodes", "0"], "argument --episodes: must be a positive integer, got 0"),
+    (["--trials", "-1"], "argument --trials: must be a positive integer, got -1"),
+    (["--batch-size", "0"], "argument --batch-size: must be a positive integer, got 0"),
+    (["--render", "-2"], "argument --render: must be 0 or more, got -2"),
+])
+def test_evaluate_bad_values_are_one_line(tmp_path, capsys, flags, message):
+    status, err = _eval_cli(capsys, ["--run", str(tmp_path), *flags])
+    assert status == 2 and err.strip() == f"fsaavn_jax: error: {message} (--help lists the flags)"
+
+
+def test_evaluate_without_checkpoint_is_one_line_and_creates_nothing(tmp_path, capsys):
+    run_dir = _fake_run(tmp_path)
+    status, err = _eval_cli(capsys, ["--run", str(run_dir), "--episodes", "2", "--trials", "1"])
+    assert status == 2 and f"fsaavn_jax: error: {run_dir} has no checkpoint yet" in err
+    assert sorted(os.listdir(run_dir)) == ["config.json"]
+    status, err = _eval_cli(capsys, ["--run", str(tmp_path / "none")])
+    assert status == 2 and "argument --run:" in err and "is not a directory" in err
+
+
+# ------------------------------------------------------------------------------- signals
+def _env():
+    """The subprocesses share this session's compilation cache (conftest), so only the first
+    compiles the tiny program."""
+    env = dict(os.environ)
+    env.update(JAX_COMPILATION_CACHE_DIR=jax.config.jax_compilation_cache_dir or "",
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
+               PYTHONUNBUFFERED="1")
+    return env
+
+
+def _start(argv, out_path):
+    out = open(out_path, "w")
+    return subprocess.Popen([sys.executable, "-m", "fsaavn_jax.train", *argv], stdout=out, stderr=subprocess.STDOUT,
+                            env=_env()), out
+
+
+def _wait_for(pred, proc, timeout=240.0):
+    t0 = time.time()
+    while not pred():
+        if proc.poll() is not None or time.time() - t0 > timeout:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+def _params(run_dir, update):
+    ck = Checkpointer(str(run_dir), create=False)
+    try:
+        return jax.tree_util.tree_leaves(ck.restore(update=update)["train_state"]["params"])
+    finally:
+        ck.close()
+
+
+def _data_rows(run_dir):
+    path = os.path.join(run_dir, "metrics.csv")
+    return list(csv.DictReader(open(path))) if os.path.exists(path) else []
+
+
+def test_sigterm_saves_one_line_143_and_resumes_bitwise(tmp_path):
+    """SIGTERM (what schedulers and ``timeout`` send) saves the last completed update, says so in
+    one line, exits 143; the resumed run equals an uninterrupted one bitwise (on CPU)."""
+    flags = [*TINY, "--out", str(tmp_path)]
+    straight = run(parse_args([*flags, "--name", "straight", "--num-updates", "6"]))
+    proc, out = _start([*flags, "--name", "term", "--num-updates", "40"], tmp_path / "term.log")
+    run_dir = tmp_path / "term"
+    assert _wait_for(lambda: len(_data_rows(run_dir)) >= 1, proc), (tmp_path / "term.log").read_text()
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(120) == 143
+    out.close()
+    log = (tmp_path / "term.log").read_text().replace("\r", "\n")
+    said = [ln for ln in log.splitlines() if ln.startswith("interrupted")]
+    assert len(said) == 1 and said[0].startswith("interrupted (SIGTERM): saved the checkpoint of update ")
+    saved = int(said[0].split("update ")[1].split(";")[0])
+    assert saved in Checkpointer(str(run_dir), create=False).updates() and saved < 6 and "Traceback" not in log
+    assert [int(r["update"]) for r in _data_rows(run_dir)][-1] >= saved
+    run(parse_args(["--resume", str(run_dir), "--num-updates", "6"]))
+    for a, b in zip(_params(straight, 6), _params(run_dir, 6)):
+        np.testing.assert_array_equal(a, b)
+    rows_a, rows_b = _data_rows(straight), _data_rows(run_dir)
+    assert [r["update"] for r in rows_b] == ["2", "4", "6"]
+    assert [r["total_loss"] for r in rows_a] == [r["total_loss"] for r in rows_b]
+
+
+def test_stopped_before_the_first_checkpoint_starts_again(tmp_path, capsys):
+    """SIGTERM during compilation: one line, 143; ``--resume`` and the same ``--name`` both start
+    the run again (they were "no checkpoint" and "already holds a run")."""
+    flags = [*TINY, "--out", str(tmp_path), "--name", "early", "--num-updates", "2"]
+    proc, out = _start(flags, tmp_path / "early.log")
+    assert _wait_for(lambda: "compiling" in (tmp_path / "early.log").read_text(), proc)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(120) == 143
+    out.close()
+    log = (tmp_path / "early.log").read_text()
+    assert "interrupted (SIGTERM) before the first update: nothing to save; start it again with --resume" in log
+    assert "Traceback" not in log
+    run_dir = run(parse_args(["--resume", str(tmp_path / "early")]))
+    assert "no complete checkpoint: starting from update 0" in capsys.readouterr().out
+    assert Checkpointer(run_dir, create=False).updates() == [2]
+    # a run dir without a complete checkpoint (kill -9 in its first save): the same command again
+    import shutil
+
+    shutil.rmtree(os.path.join(run_dir, "checkpoints", "2"))
+    run(parse_args(flags))
+    assert "stopped before its first checkpoint: starting it again" in capsys.readouterr().out
+    assert [r["update"] for r in _data_rows(run_dir)] == ["2"]
+
+
+def test_signal_during_a_checkpoint_save_waits_for_it(tmp_path, monkeypatch, capsys):
+    """A SIGINT while a checkpoint is being written is taken once the save is complete (it used to
+    save the same update again: StepAlreadyExistsError)."""
+    real = Checkpointer.save
+
+    def save_then_signal(self, update, state):
+        os.kill(os.getpid(), signal.SIGINT)  # arrives in the middle of the save
+        real(self, update, state)
+
+    monkeypatch.setattr(Checkpointer, "save", save_then_signal)
+    with pytest.raises(SystemExit) as info:
+        run(parse_args([*TINY, "--out", str(tmp_path), "--name", "int", "--num-updates", "6"]))
+    assert info.value.code == 130
+    assert "interrupted (SIGINT): saved the checkpoint of update 2" in capsys.readouterr().out
+    assert Checkpointer(str(tmp_path / "int"), create=False).updates() == [2]
+    assert [r["update"] for r in _data_rows(tmp_path / "int")] == ["2"]
