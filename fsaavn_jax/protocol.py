@@ -1,0 +1,209 @@
+"""Experiment protocols: which rows the paper's tables have, and how each row is trained and evaluated.
+
+A *protocol* fixes everything a table's numbers depend on besides the row itself: the training
+schedule (the ``fsaavn_jax.train`` flags), the number of seeds, the evaluation episode set and
+the scene families and sound splits the tables cover. A *row* is one trained configuration
+(fusion, encoder, modality, hearing), or the uniform random policy, in one (family, sound split)
+column. ``experiments/paper_tables.py`` trains and evaluates the rows of a protocol and writes the
+tables; docs/results.md explains the protocols and holds their results.
+
+* ``paper``: Table 4 of the paper exactly (128 px, 5 envs on Replica and 10 on Matterport3D,
+  150-step rollouts, 40k / 60k updates, 4 PPO epochs of one minibatch, lr 2.5e-4), 5 seeds,
+  1,000 test episodes x 5 trials, every family and sound split. Meant for GPUs.
+* ``cpu``: a reduced protocol for a 2-core CPU. Every reduction and why is in docs/results.md;
+  in short: 64 px views (the CNNs' cost falls 4x), 16 environments with 4 minibatches of 4
+  environment sequences (each gradient step sees 4 x 150 = 600 samples, close to Table 4's 5 x
+  150 = 750, at 4x the gradient steps per env step), a fixed env-step budget per seed sized from the
+  measured learning curve, 3 seeds trained vmapped in one program, 200 test episodes x 1 trial per
+  seed, Replica only, Telephone and Multiple unheard for Table 1 and Telephone for Tables 2, 3.
+* ``smoke``: the whole pipeline (train, evaluate on unseen test scenes, tables) for one trained
+  row and the random policy, 2 seeds, in about two minutes on 2 cores; the numbers mean nothing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+# The paper's tables. Table 1 compares fusions with depth (the paper's "depth and sound input"),
+# Table 2 visual modalities with FSA and Concat, Table 3 encoders with Concat (its caption row
+# "SoundSpaces ... Concat"); "controls" are the rows a reader needs to see that the agent learned
+# the task and uses the sound: the uniform random policy, audio only (blind), vision only (deaf).
+TABLES = ("table1", "table2", "table3", "controls")
+TABLE_TITLES = {
+    "table1": "Table 1: fusion (depth and sound)",
+    "table2": "Table 2: visual modality",
+    "table3": "Table 3: encoders (Concat)",
+    "controls": "Controls: does the agent learn, and does it use the sound?",
+}
+TABLE1_FUSIONS = ("fsa", "concat", "emul", "em")
+TABLE2_MODALITIES = ("depth", "rgb", "rgbd", "blind")
+TABLE2_FUSIONS = ("fsa", "concat")
+TABLE3_ENCODERS = ("cnn", "vit-v", "capsule-v")
+# FSAAVN itself, the uniform random policy, audio only (blind), vision only (deaf).
+CONTROLS = ("fsaavn", "random", "blind", "deaf")
+
+_FUSION_LABEL = {"fsa": "FSAAVN (FSA)", "concat": "SoundSpaces (Concat)", "emul": "SoundSpaces-EMul (EMul)",
+                 "em": "SoundSpaces-EM (EM)"}
+_ENCODER_LABEL = {"cnn": "CNN", "vit-v": "ViTScratch-V", "vit": "ViT", "capsule-v": "Capsule-V", "capsule": "Capsule"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Row:
+    """One trained configuration (or the random policy) in one (family, sound split) column."""
+
+    env: str
+    split: str
+    fusion: str = "fsa"
+    encoder: str = "cnn"
+    modality: str = "depth"
+    hearing: str = "binaural"
+    random: bool = False  # the uniform random policy: nothing is trained
+
+    @property
+    def key(self) -> str:
+        """A directory name, unique per trained configuration (rows shared by tables train once)."""
+        if self.random:
+            return f"{self.env}-{self.split}-random"
+        deaf = "-deaf" if self.hearing == "deaf" else ""
+        return f"{self.env}-{self.split}-{self.fusion}-{self.encoder}-{self.modality}{deaf}"
+
+    @property
+    def label(self) -> str:
+        if self.random:
+            return "uniform random policy"
+        what = _FUSION_LABEL.get(self.fusion, self.fusion)
+        if self.encoder != "cnn":
+            what += f", {_ENCODER_LABEL.get(self.encoder, self.encoder)}"
+        what += f", {self.modality}"
+        if self.hearing == "deaf":
+            what += ", audio zeroed (vision only)"
+        return what
+
+    def train_flags(self) -> dict[str, Any]:
+        """The TrainConfig fields this row sets (the protocol sets the schedule)."""
+        return dict(env=self.env, split=self.split, fusion=self.fusion, encoder=self.encoder,
+                    modality=self.modality, hearing=self.hearing)
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """How every row of a protocol is trained and evaluated.
+
+    Attributes:
+      name: paper, cpu or smoke.
+      train: TrainConfig fields shared by every row (``num_envs``/``num_updates`` may be per family).
+      per_env: family -> TrainConfig fields of that family (Table 4's 5 / 10 envs, 40k / 60k updates).
+      seeds: seeds per row, trained vmapped in one program.
+      episodes, trials: the fixed test episode set of each seed's evaluation.
+      envs: scene families covered.
+      splits: table -> the sound splits its columns cover.
+      expected_steps_per_s: the training rate (env-steps/s, all seeds of a row together) that
+        ``--dry-run`` turns into wall-clock; where it was measured is in docs/results.md.
+      expected_eval_steps_per_s: the same for evaluation.
+      controls: which of ``CONTROLS`` the controls table has.
+    """
+
+    name: str
+    train: dict[str, Any]
+    seeds: int
+    episodes: int
+    trials: int
+    envs: tuple[str, ...]
+    splits: dict[str, tuple[str, ...]]
+    per_env: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+    expected_steps_per_s: float = 150.0
+    expected_eval_steps_per_s: float = 300.0
+    controls: tuple[str, ...] = CONTROLS
+
+    def rows(self, table: str) -> list[Row]:
+        """The rows of ``table`` in every (family, split) column of this protocol, table order."""
+        if table not in TABLES:
+            raise ValueError(f"unknown table {table!r}: one of {', '.join(TABLES)}")
+        out = []
+        for env in self.envs:
+            for split in self.splits.get(table, ()):
+                if table == "table1":
+                    out += [Row(env, split, fusion=f) for f in TABLE1_FUSIONS]
+                elif table == "table2":
+                    out += [Row(env, split, fusion=f, modality=m) for m in TABLE2_MODALITIES for f in TABLE2_FUSIONS]
+                elif table == "table3":
+                    out += [Row(env, split, fusion="concat", encoder=e) for e in TABLE3_ENCODERS]
+                else:
+                    control = {"fsaavn": Row(env, split, fusion="fsa"), "random": Row(env, split, random=True),
+                               "blind": Row(env, split, fusion="fsa", modality="blind"),
+                               "deaf": Row(env, split, fusion="fsa", hearing="deaf")}
+                    out += [control[c] for c in self.controls]
+        return out
+
+    def train_config(self, row: Row) -> dict[str, Any]:
+        """Every TrainConfig field this protocol and row set, for ``fsaavn_jax.train``."""
+        return {**self.train, **self.per_env.get(row.env, {}), **row.train_flags(), "num_seeds": self.seeds}
+
+    def env_steps(self, row: Row) -> int:
+        """Env steps one seed of ``row`` trains for (0 for the random policy)."""
+        if row.random:
+            return 0
+        cfg = self.train_config(row)
+        if cfg.get("total_steps"):
+            per_update = cfg["num_envs"] * cfg["num_steps"]
+            return -(-cfg["total_steps"] // per_update) * per_update
+        return cfg["num_envs"] * cfg["num_steps"] * cfg["num_updates"]
+
+
+def unique_rows(protocol: Protocol, tables) -> list[Row]:
+    """The rows of ``tables`` with the ones they share listed once, in first-seen order."""
+    seen: dict[str, Row] = {}
+    for t in tables:
+        for r in protocol.rows(t):
+            seen.setdefault(r.key, r)
+    return list(seen.values())
+
+
+# Table 4 of the paper (appendix B): 150-step rollouts, 4 epochs, 1 minibatch, lr 2.5e-4, clip 0.1,
+# 512-wide GRU, 128 px, 500-step episodes; 5 envs / 40k updates on Replica, 10 / 60k on MP3D.
+_PAPER = Protocol(
+    name="paper",
+    train=dict(preset="paper", scenes="auto", num_steps=150, image_size=128, hidden_size=512, lr=2.5e-4,
+               update_epochs=4, num_minibatches=1, max_episode_steps=500, updates_per_chunk=10,
+               checkpoint_every=500),
+    per_env={"replica": dict(num_envs=5, num_updates=40_000), "mp3d": dict(num_envs=10, num_updates=60_000)},
+    seeds=5, episodes=1000, trials=5, envs=("replica", "mp3d"),
+    splits={t: ("telephone", "heard", "unheard") for t in TABLES},
+    expected_steps_per_s=100.0,  # rows x seeds on this 2-core CPU (docs/results.md); a GPU is far faster
+    expected_eval_steps_per_s=300.0,
+)
+
+# The cpu protocol; docs/results.md gives the measurements each number comes from.
+CPU_STEPS_PER_SEED = 1_200_000
+_CPU = Protocol(
+    name="cpu",
+    train=dict(preset="paper", scenes="procedural", num_envs=16, num_steps=150, image_size=64, hidden_size=512,
+               lr=2.5e-4, update_epochs=4, num_minibatches=4, max_episode_steps=500,
+               total_steps=CPU_STEPS_PER_SEED, updates_per_chunk=2, checkpoint_every=10),
+    seeds=3, episodes=200, trials=1, envs=("replica",),
+    splits={"table1": ("telephone", "unheard"), "table2": ("telephone",), "table3": ("telephone",),
+            "controls": ("telephone",)},
+    expected_steps_per_s=175.0,
+    expected_eval_steps_per_s=300.0,
+)
+
+# Smoke: the smallest schedule that still trains, evaluates on unseen test scenes and tabulates.
+_SMOKE = Protocol(
+    name="smoke",
+    train=dict(preset="smoke", scenes="procedural", num_envs=4, num_steps=16, num_updates=4, image_size=64,
+               hidden_size=64, max_episode_steps=40, updates_per_chunk=2, checkpoint_every=4, num_scenes=2),
+    seeds=2, episodes=8, trials=1, envs=("replica",),
+    splits={"controls": ("telephone",)},
+    expected_steps_per_s=100.0,
+    expected_eval_steps_per_s=100.0,
+    controls=("fsaavn", "random"),  # one trained row and the untrained one: the whole pipeline, in CI
+)
+
+PROTOCOLS = {p.name: p for p in (_PAPER, _CPU, _SMOKE)}
+
+
+def get(name: str) -> Protocol:
+    if name not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {name!r}: one of {', '.join(PROTOCOLS)}")
+    return PROTOCOLS[name]

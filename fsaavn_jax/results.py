@@ -1,0 +1,133 @@
+"""Results of a protocol: per-seed evaluations of each row, their mean and 95 % confidence interval,
+and the tables (docs/results.md).
+
+Layout of a protocol's results directory (``docs/results/<protocol>/`` for the committed ones)::
+
+    <row key>/row.json          the row, the protocol's train config, wall-clock of training/evaluation
+    <row key>/config.json       the run's resolved TrainConfig
+    <row key>/metrics.csv       the training curve (every seed)
+    <row key>/eval-s<seed>.json each seed's evaluation on the test scenes (eval.json of fsaavn_jax.evaluate)
+    tables.md                   every table of the protocol
+
+A row is *complete* when every seed's eval file is there; ``experiments/paper_tables.py`` skips
+complete rows, so a protocol can be finished over several sittings.
+
+Every cell is ``mean ± h`` over the seeds, each seed contributing its evaluation's mean over
+trials, with ``h`` the half-width of the Student-t 95 % interval, ``t_{0.975, n-1} s / sqrt(n)``
+(``s`` the sample standard deviation, ddof = 1). The random policy has no training seed: its
+values are its trials' (independent action draws on the same episodes).
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import math
+import os
+import re
+from typing import Sequence
+
+import numpy as np
+from scipy import stats
+
+from fsaavn_jax.metrics import METRIC_NAMES
+from fsaavn_jax.protocol import TABLE_TITLES, Protocol, Row
+
+LEVEL = 0.95
+
+
+def mean_ci(values: Sequence[float], level: float = LEVEL) -> tuple[float, float]:
+    """(mean, half-width of the Student-t ``level`` interval) of ``values``; the half-width is nan
+    for fewer than two values (no interval without a spread estimate)."""
+    x = np.asarray(values, np.float64)
+    if x.size == 0:
+        raise ValueError("mean_ci needs at least one value")
+    if x.size < 2:
+        return float(x.mean()), math.nan
+    t = stats.t.ppf(0.5 + level / 2, df=x.size - 1)
+    return float(x.mean()), float(t * x.std(ddof=1) / math.sqrt(x.size))
+
+
+def row_dir(results_dir: str, row: Row) -> str:
+    return os.path.join(results_dir, row.key)
+
+
+def eval_files(results_dir: str, row: Row) -> list[str]:
+    """The row's per-seed evaluation files, in seed order."""
+    found = glob.glob(os.path.join(row_dir(results_dir, row), "eval-s*.json"))
+    return sorted(found, key=lambda p: int(re.search(r"eval-s(\d+)\.json$", p).group(1)))
+
+
+def is_complete(results_dir: str, row: Row, seeds: int) -> bool:
+    return len(eval_files(results_dir, row)) >= (1 if row.random else seeds)
+
+
+def _read_json(path: str) -> dict:
+    try:
+        with open(path) as fh:
+            return json.load(fh)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path} is not valid JSON ({e})") from None
+
+
+def row_values(results_dir: str, row: Row) -> dict[str, list[float]]:
+    """Metric -> one value per seed (a trained row) or per trial (the random policy)."""
+    reports = [_read_json(p) for p in eval_files(results_dir, row)]
+    if not reports:
+        return {}
+    if row.random:
+        return {m: [t[m] for r in reports for t in r["trials"]] for m in METRIC_NAMES}
+    return {m: [r["metrics"][m]["mean"] for r in reports] for m in METRIC_NAMES}
+
+
+def fmt_cell(values: Sequence[float], decimals: int = 3) -> str:
+    """``mean ± h`` (``h`` the 95 % half-width), ``mean`` alone for one value, ``–`` for none."""
+    if len(values) == 0:
+        return "–"
+    m, h = mean_ci(values)
+    if math.isnan(m):
+        return "nan"
+    return f"{m:.{decimals}f}" if math.isnan(h) else f"{m:.{decimals}f} ± {h:.{decimals}f}"
+
+
+_DECIMALS = {"SPLT": 3, "SSPLT": 3, "SRT": 3, "R_mean": 2, "NAT": 1, "SNAT": 3, "DTGT": 2, "NDTGT": 2}
+_SPLIT_LABEL = {"telephone": "Telephone", "heard": "Multiple heard", "unheard": "Multiple unheard"}
+_ENV_LABEL = {"replica": "Replica", "mp3d": "Matterport3D"}
+
+
+def table_md(protocol: Protocol, table: str, results_dir: str, metrics: Sequence[str] = ("SPLT", "SSPLT", "SRT")) -> str:
+    """One table of ``protocol``: a line per row (fusion/modality/encoder), a column per
+    (family, sound split) x metric, each cell mean ± 95 % CI over the seeds; n = seeds found."""
+    rows = protocol.rows(table)
+    cols = list(dict.fromkeys((r.env, r.split) for r in rows))
+    labels = list(dict.fromkeys(r.label for r in rows))
+    by = {(r.label, r.env, r.split): r for r in rows}
+    head = ["row"] + [f"{_ENV_LABEL.get(e, e)} {_SPLIT_LABEL.get(s, s)} {m}" for e, s in cols for m in metrics] + ["n"]
+    lines = [f"**{TABLE_TITLES[table]}** ({protocol.name} protocol; mean ± 95 % CI over seeds, test scenes)", "",
+             "| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
+    for label in labels:
+        cells, ns = [], []
+        for e, s in cols:
+            r = by.get((label, e, s))
+            vals = row_values(results_dir, r) if r is not None else {}
+            ns.append(len(next(iter(vals.values()))) if vals else 0)
+            cells += [fmt_cell(vals.get(m, []), _DECIMALS.get(m, 3)) for m in metrics]
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {'/'.join(map(str, ns))} |")
+    return "\n".join(lines)
+
+
+def write_tables(protocol: Protocol, tables: Sequence[str], results_dir: str) -> str:
+    """Write ``results_dir/tables.md`` with every table (SPLT, SSPLT, SRT, then all eight metrics
+    of the controls); returns its text."""
+    parts = [f"# Results: the {protocol.name} protocol", "",
+             "Generated by `python experiments/paper_tables.py --protocol " + protocol.name + "` from the eval-s*.json "
+             "files beside this one (docs/results.md explains the protocol).", ""]
+    for t in tables:
+        parts += [table_md(protocol, t, results_dir), ""]
+        if t == "controls":
+            parts += [table_md(protocol, t, results_dir, metrics=METRIC_NAMES), ""]
+    text = "\n".join(parts)
+    os.makedirs(results_dir, exist_ok=True)
+    with open(os.path.join(results_dir, "tables.md"), "w") as fh:
+        fh.write(text)
+    return text

@@ -1,0 +1,171 @@
+"""Protocols, their rows and flags, the results' confidence intervals and tables, the uniform policy."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fsaavn_jax import protocol as protocols
+from fsaavn_jax.metrics import METRIC_NAMES
+from fsaavn_jax.protocol import Row
+from fsaavn_jax.results import fmt_cell, is_complete, mean_ci, row_values, table_md
+from fsaavn_jax.train import parse_args, resolve
+
+
+def test_mean_ci_is_the_student_t_interval():
+    # By hand: mean 2, sample std 1, t_{0.975, 2} = 4.302653 -> h = 4.302653 / sqrt(3).
+    m, h = mean_ci([1.0, 2.0, 3.0])
+    assert m == pytest.approx(2.0)
+    assert h == pytest.approx(4.302653 / math.sqrt(3), rel=1e-6)
+    # Five values: t_{0.975, 4} = 2.776445.
+    x = [0.2, 0.4, 0.1, 0.5, 0.3]
+    m, h = mean_ci(x)
+    assert h == pytest.approx(2.776445 * np.std(x, ddof=1) / math.sqrt(5), rel=1e-6)
+    m, h = mean_ci([0.7])
+    assert m == 0.7 and math.isnan(h)
+    assert fmt_cell([1.0, 2.0, 3.0]) == "2.000 ± 2.484"
+    assert fmt_cell([0.5]) == "0.500" and fmt_cell([]) == "–"
+    with pytest.raises(ValueError):
+        mean_ci([])
+
+
+def test_paper_protocol_is_table_4():
+    p = protocols.get("paper")
+    r, m = Row("replica", "telephone"), Row("mp3d", "unheard")
+    cr, cm = p.train_config(r), p.train_config(m)
+    assert (cr["num_envs"], cr["num_updates"], cm["num_envs"], cm["num_updates"]) == (5, 40_000, 10, 60_000)
+    for c in (cr, cm):
+        assert (c["num_steps"], c["image_size"], c["hidden_size"], c["lr"], c["update_epochs"],
+                c["num_minibatches"], c["max_episode_steps"]) == (150, 128, 512, 2.5e-4, 4, 1, 500)
+    assert p.seeds == 5 and (p.episodes, p.trials) == (1000, 5)
+    assert p.env_steps(r) == 5 * 150 * 40_000
+    # Every family and sound split in every table: 2 x 3 columns.
+    assert len(p.rows("table1")) == 2 * 3 * 4 and len(p.rows("table2")) == 2 * 3 * 8
+
+
+@pytest.mark.parametrize("name", sorted(protocols.PROTOCOLS))
+def test_every_row_of_every_protocol_is_a_valid_training_command(name):
+    p = protocols.get(name)
+    rows = protocols.unique_rows(p, protocols.TABLES)
+    assert len({r.key for r in rows}) == len(rows)
+    for r in rows:
+        flags = []
+        for k, v in p.train_config(r).items():
+            flags += [f"--{k.replace('_', '-')}", str(v)]
+        cfg = resolve(parse_args(flags))
+        assert (cfg.fusion, cfg.encoder, cfg.modality, cfg.hearing, cfg.split) == (
+            r.fusion, r.encoder, r.modality, r.hearing, r.split)
+        assert cfg.num_seeds == p.seeds
+        if not r.random:
+            assert cfg.num_updates * cfg.num_envs * cfg.num_steps == p.env_steps(r)
+
+
+def test_tables_share_rows_and_the_cpu_protocol_covers_the_issue():
+    p = protocols.get("cpu")
+    t1 = {r.key for r in p.rows("table1")}
+    t2 = {r.key for r in p.rows("table2")}
+    assert "replica-telephone-fsa-cnn-depth" in t1 & t2  # trained once for both tables
+    assert {r.split for r in p.rows("table1")} == {"telephone", "unheard"}
+    assert {r.encoder for r in p.rows("table3")} == {"cnn", "vit-v", "capsule-v"}
+    assert all(r.fusion == "concat" for r in p.rows("table3"))
+    controls = p.rows("controls")
+    assert any(r.random for r in controls) and any(r.hearing == "deaf" for r in controls)
+    assert any(r.modality == "blind" for r in controls)
+    assert p.seeds >= 3
+    with pytest.raises(ValueError, match="unknown table"):
+        p.rows("table9")
+    with pytest.raises(ValueError, match="unknown protocol"):
+        protocols.get("gpu")
+
+
+def _write_eval(path, srt, trials=None):
+    metrics = {m: {"mean": srt if m == "SRT" else 0.0, "std": 0.0} for m in METRIC_NAMES}
+    report = {"metrics": metrics, "trials": trials or [{m: (srt if m == "SRT" else 0.0) for m in METRIC_NAMES}]}
+    with open(path, "w") as fh:
+        json.dump(report, fh)
+
+
+def test_table_cells_from_stored_evaluations(tmp_path):
+    p = protocols.get("cpu")
+    row = Row("replica", "telephone", fusion="fsa")
+    d = tmp_path / row.key
+    d.mkdir()
+    for seed, v in enumerate([0.30, 0.40, 0.50]):
+        _write_eval(d / f"eval-s{seed}.json", v)
+    rnd = Row("replica", "telephone", random=True)
+    (tmp_path / rnd.key).mkdir()
+    _write_eval(tmp_path / rnd.key / "eval-s0.json", 0.0,
+                trials=[{m: (v if m == "SRT" else 0.0) for m in METRIC_NAMES} for v in (0.01, 0.02, 0.03)])
+    assert is_complete(str(tmp_path), row, 3) and not is_complete(str(tmp_path), row, 4)
+    assert row_values(str(tmp_path), row)["SRT"] == [0.30, 0.40, 0.50]
+    assert row_values(str(tmp_path), rnd)["SRT"] == [0.01, 0.02, 0.03]  # the random row's trials
+    text = table_md(p, "controls", str(tmp_path))
+    h = 4.302653 * 0.1 / math.sqrt(3)
+    fsa_line = next(line for line in text.splitlines() if line.startswith("| FSAAVN (FSA), depth |"))
+    assert f"0.400 ± {h:.3f}" in fsa_line and fsa_line.endswith("| 3 |")
+    blind_line = next(line for line in text.splitlines() if "blind" in line)
+    assert blind_line.endswith("| 0 |") and "–" in blind_line  # not run yet
+    (d / "eval-s3.json").write_text("{not json")
+    with pytest.raises(ValueError, match="eval-s3.json is not valid JSON"):
+        row_values(str(tmp_path), row)
+
+
+def test_uniform_policy_run_has_exactly_uniform_actions(tmp_path):
+    from fsaavn_jax.train import TrainConfig, load_run
+    from fsaavn_jax.uniform_policy import write_uniform_policy_run
+
+    run_dir = write_uniform_policy_run(str(tmp_path / "random"), TrainConfig(preset="tiny", num_updates=1))
+    loaded = load_run(run_dir)
+    assert loaded.update == 0
+    env, params = loaded.env, loaded.env_params
+    obs, _ = jax.vmap(lambda k: env.reset(k, params))(jax.random.split(jax.random.PRNGKey(0), 8))
+    xs = (jax.tree_util.tree_map(lambda x: x[None], obs), jnp.zeros((1, 8), bool))
+    hidden = jnp.zeros((8, loaded.policy.config.hidden_size))
+    _, logits, value = loaded.policy.apply({"params": loaded.params()}, hidden, xs)  # f32[1,8,4], f32[1,8]
+    assert logits.shape == (1, 8, 4)
+    np.testing.assert_array_equal(np.asarray(logits), 0.0)  # softmax(0) = 1/4 for every action
+    assert np.abs(np.asarray(value)).max() > 0  # only the actor head was zeroed
+    assert os.path.exists(os.path.join(run_dir, "config.json"))
+    with pytest.raises(FileExistsError):
+        write_uniform_policy_run(run_dir, TrainConfig(preset="tiny", num_updates=1))
+
+
+def test_smoke_protocol_trains_evaluates_tabulates_and_skips_what_is_done(tmp_path, capsys):
+    """The whole pipeline of experiments/paper_tables.py on the smoke protocol: train (2 seeds,
+    vmapped), evaluate every seed on the test scenes, store the small results, write tables.md; a
+    second call finds every row complete and trains nothing."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "paper_tables", os.path.join(os.path.dirname(__file__), "..", "experiments", "paper_tables.py"))
+    paper_tables = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(paper_tables)
+    runs, results = str(tmp_path / "runs"), str(tmp_path / "results")
+    argv = ["--protocol", "smoke", "--runs", runs, "--results", results, "--no-progress"]
+    assert paper_tables.main(argv) == 0
+    p = protocols.get("smoke")
+    trained, rnd = p.rows("controls")
+    assert not trained.random and rnd.random
+    for seed in range(p.seeds):
+        report = json.load(open(os.path.join(results, trained.key, f"eval-s{seed}.json")))
+        assert report["scene_split"] == "test" and report["train_seed"] == seed
+        assert report["episode_set"]["episodes"] == p.episodes
+    rows = list(open(os.path.join(results, trained.key, "metrics.csv")))
+    assert len(rows) == 1 + p.seeds * p.train["num_updates"] // p.train["updates_per_chunk"]
+    row_info = json.load(open(os.path.join(results, rnd.key, "row.json")))
+    assert row_info["eval_files"] == ["eval-s0.json"]
+    tables = open(os.path.join(results, "tables.md")).read()
+    assert "| FSAAVN (FSA), depth |" in tables and "| uniform random policy |" in tables
+    capsys.readouterr()
+    assert paper_tables.main(argv) == 0
+    err = capsys.readouterr().err
+    assert f"row {trained.key}: complete" in err and f"row {rnd.key}: complete" in err
+    assert paper_tables.main(["--protocol", "cpu", "--dry-run", "--results", results]) == 0
+    out = capsys.readouterr().out
+    assert "expected wall-clock" in out and "replica-telephone-fsa-cnn-depth" in out
