@@ -112,8 +112,13 @@ def test_fusion_uniformity_matches_numpy_from_the_weights(fusion):
         ref = numpy_stats(*numpy_readings(fusion, p, audio, vis))
         assert_stats_close(u, ref, rtol=2e-4, atol=1e-6)
         assert u.entropy.shape == (B,)
-        if fusion in ("fsa", "fsa-cat"):  # logits in [0, 1/16] whatever the weights
+        if fusion in ("fsa", "fsa-cat"):  # logits in [0, 1/16] whatever the weights (docs/fusion.md):
             assert np.all(np.asarray(u.ratio) <= np.exp(1 / 16) * (1 + 1e-6))
+            # |A e - mean(e)| <= (e^(1/16) - 1) mean|e - mean(e)|, so dev_rel <= e^(1/16) - 1 too.
+            e = np.asarray(audio if vis is None else np.concatenate([vis, audio], -1), np.float64)
+            spread = np.abs(e - e.mean(-1, keepdims=True)).mean(-1)
+            assert np.all(np.asarray(u.dev) <= (np.exp(1 / 16) - 1) * spread * (1 + 1e-4))
+            assert np.all(np.asarray(u.dev_rel) <= np.exp(1 / 16) - 1)
     assert token_count(fusion) == {"fsa": 1024, "fsa-cat": 1024, "fsa2": 2, "fsa4": 4, "fsa8": 8}[fusion]
     assert token_count(fusion, 512, None) == {"fsa": 512, "fsa-cat": 512, "fsa2": 1, "fsa4": 4, "fsa8": 8}[fusion]
 
