@@ -27,17 +27,18 @@ Each of the N latent features is a scalar token: ``a = sigmoid(W1 e)`` and ``b =
 are N-vectors (W1, W2 f32[N,N] dense "weight matrices", no bias), the attention matrix is the
 rank-1 N x N matrix ``A = softmax_j(a_i b_j / sqrt(d))`` (1024 x 1024, as the paper's figure),
 ``(+)`` is addition, and ``e_o = A e + e``. With scalar tokens there is no key dimension, so
-``d = 256`` enters only as the temperature 1/sqrt(d) = 1/16 (in the two-token reading it is the
-query/key width).
+``d = 256`` enters only as the temperature 1/sqrt(d) = 1/16 (in the token readings, fsa2, fsa4,
+fsa8, it is the query/key width).
 
 W1, W2 use Flax's default lecun-normal init (the paper gives none).
 
 A consequence of this reading: the logits lie in [0, 1/16], so within a row the attention weights
-differ by at most a factor e^(1/16) ~ 1.065 and ``A e`` stays within a few percent of
-``mean(e)``; FSA is then close to ``e + mean(e)`` plus a learned, small re-weighting. That is
-what Eq. 1 gives with scalar tokens; in the two-token reading the logits span [0, 16] instead. docs/fusion.md compares the readings
-(equations, shapes, parameter counts) and their measured distance from uniform attention
-(``fsaavn_jax.analysis.attention``).
+differ by at most a factor e^(1/16) ~ 1.065 and, for any weights,
+``|A e - mean(e)| <= (e^(1/16) - 1) * mean|e - mean(e)|``: ``A e`` stays within 6.5 % of the
+features' spread from ``mean(e)``; FSA is then close to ``e + mean(e)`` plus a learned, small
+re-weighting. That is what Eq. 1 gives with scalar tokens; in the token readings the logits span
+(0, 16) instead. docs/fusion.md compares the readings (equations, shapes, parameter counts) and
+their measured distance from uniform attention (``fsaavn_jax.analysis.attention``).
 
 Because a_i, b_j lie in (0, 1) the logits lie in [0, 1/16]. The direct form costs N^2 = 1M exp per
 sample. The moment form (default, ``impl="taylor"``) is exact to float32 precision in O(N K):
