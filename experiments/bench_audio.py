@@ -12,8 +12,9 @@ For each family it prints JSON lines with
 - ``truncated`` (with ``--truncated-fft``): the approximation of ``TapBank.fft_len``, shorter FFTs
   with the RIR cut to fit: its ms per observation against the exact render, interleaved, and its
   largest error against it, with the T60 of the worst observation's room;
-- ``env``: env-steps/s of the blind env (vmapped, observations read in full) with rendered audio
-  against the same env with placeholder audio, in the same run (``bench_env.bench_jax``);
+- ``env``: env-steps/s of the blind env (vmapped, observations read in full) with rendered audio,
+  chunked and unchunked, against the same env with placeholder audio, in the same run, one after
+  the other (``bench_env.bench_jax``);
 - ``memory``: resident bytes of the audio per split and sound split, per scene slot, and what
   exact float16 spectrogram tables of one sound would take for the same slots (arithmetic).
 
@@ -67,17 +68,26 @@ def median_ms(fn, args, repeats):
 
 
 def interleaved_ms(fns, args, repeats):
-    """{name: (median ms, min ms)} per call of each of ``fns`` (same args), the calls interleaved
-    round-robin so that a shared machine's load falls on all of them alike."""
+    """{name: (median wall ms, min wall ms, median CPU ms)} per call of each of ``fns`` (same args),
+    the calls interleaved round-robin so that a shared machine's load falls on all of them alike,
+    and "paired_ratio": the median over rounds of (second's wall time / first's).
+
+    CPU ms is the process's CPU time (all its threads) during the call: on an oversubscribed VM
+    the wall time also counts the time other processes held the cores, the CPU time does not."""
     for fn in fns.values():
         jax.block_until_ready(fn(*args))
-    times = {k: [] for k in fns}
+    wall = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
     for _ in range(repeats):
         for k, fn in fns.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             jax.block_until_ready(fn(*args))
-            times[k].append(time.perf_counter() - t0)
-    return {k: (1e3 * statistics.median(v), 1e3 * min(v)) for k, v in times.items()}
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
+    out = {k: (1e3 * statistics.median(wall[k]), 1e3 * min(wall[k]), 1e3 * statistics.median(cpu[k])) for k in fns}
+    first, second = list(fns)[:2]
+    out["paired_ratio"] = statistics.median(b / a for a, b in zip(wall[first], wall[second]))
+    return out
 
 
 def random_draws(bank, taps, batch, seed):
@@ -117,7 +127,8 @@ def bench_render_ab(bank, taps, batch, repeats, chunk):
     floor = fft_floor(taps, max(1, chunk))
     fns["fft_floor"] = lambda *_: floor(*floor_args)
     ms = interleaved_ms(fns, args, repeats)
-    return {k: (m / batch, lo / batch) for k, (m, lo) in ms.items()}, diff
+    paired = ms.pop("paired_ratio")
+    return {k: tuple(x / batch for x in v) for k, v in ms.items()} | {"paired_ratio": (paired,)}, diff
 
 
 def fft_floor(taps, chunk):
@@ -128,8 +139,9 @@ def fft_floor(taps, chunk):
     T, L = taps.num_samples, taps.fft_size
 
     def one(h, x, frames):
+        # Reduced to one number each, so that writing the outputs back costs nothing.
         y = jnp.fft.irfft(x[None] * jnp.fft.rfft(h, n=L), n=L)[:, :T]
-        return y, jnp.fft.rfft(frames, n=512)
+        return jnp.abs(y).sum() + jnp.abs(jnp.fft.rfft(frames, n=512)).sum()
 
     return jax.jit(lambda h, x, f: jax.lax.map(lambda a: one(*a), (h, x, f), batch_size=chunk))
 
@@ -145,8 +157,10 @@ def bench_truncated(bank, taps, approx, batch, repeats):
     err = np.abs(got - want).max(axis=(1, 2, 3))
     tol = 1e-4 * np.maximum(1.0, want.max(axis=(1, 2, 3)))  # the bound of tests/test_tap_bank.py
     rt60 = np.asarray(taps.room_rt60[s, taps.node_room[s, r]])
-    ms = interleaved_ms({"exact": exact, "truncated": short}, args, repeats)
-    return ({k: (m / batch, lo / batch) for k, (m, lo) in ms.items()}, float(err.max()), float(rt60[err.argmax()]),
+    ms = interleaved_ms({"truncated": short, "exact": exact}, args, repeats)
+    paired = ms.pop("paired_ratio")
+    ms = {k: tuple(x / batch for x in v) for k, v in ms.items()} | {"paired_ratio": (paired,)}
+    return (ms, float(err.max()), float(rt60[err.argmax()]),
             float((err < tol).mean()))
 
 
@@ -197,8 +211,12 @@ def main():
                                   "min_ms_per_obs": round(ms["chunked"][1], 3),
                                   "unchunked_min_ms_per_obs": round(ms["unchunked"][1], 3),
                                   "speedup_median": round(ms["unchunked"][0] / ms["chunked"][0], 2),
+                                  "speedup_paired_median": round(ms["paired_ratio"][0], 2),
                                   "fft_floor_ms_per_obs": round(ms["fft_floor"][0], 3),
                                   "fft_floor_min_ms_per_obs": round(ms["fft_floor"][1], 3),
+                                  "cpu_ms_per_obs": round(ms["chunked"][2], 3),
+                                  "unchunked_cpu_ms_per_obs": round(ms["unchunked"][2], 3),
+                                  "fft_floor_cpu_ms_per_obs": round(ms["fft_floor"][2], 3),
                                   "max_abs_diff": diff, "repeats": args.repeats,
                                   "loadavg": [round(x, 2) for x in os.getloadavg()],
                                   "backend": jax.default_backend()}), flush=True)
@@ -209,6 +227,8 @@ def main():
             print(json.dumps({"bench": "truncated", "family": family, "batch": b, "fft_len": fft_len,
                               "ir_ms": round(1e3 * approx.ir_samples / approx.sample_rate, 1),
                               "ms_per_obs": round(ms["truncated"][0], 3), "exact_ms_per_obs": round(ms["exact"][0], 3),
+                              "speedup_paired_median": round(ms["paired_ratio"][0], 2),
+                              "cpu_ms_per_obs": round(ms["truncated"][2], 3), "exact_cpu_ms_per_obs": round(ms["exact"][2], 3),
                               "max_abs_err": round(err, 5), "rt60_of_worst_s": round(rt60_worst, 2),
                               "fraction_within_test_bound": round(ok, 3),
                               "loadavg": [round(x, 2) for x in os.getloadavg()]}), flush=True)
@@ -217,9 +237,12 @@ def main():
             env = AVNavEnv(bank, EnvConfig(modality="blind"))
             rendered, compile_s = bench_jax(env, env.default_params.replace(audio=taps), args.envs, args.steps,
                                             args.repeats, True)
+            unchunked, _ = bench_jax(env, env.default_params.replace(audio=taps.replace(render_chunk=0)), args.envs,
+                                     args.steps, args.repeats, True)
             placeholder, _ = bench_jax(env, env.default_params, args.envs, args.steps, args.repeats, True)
             print(json.dumps({"bench": "env", "family": family, "num_envs": args.envs, "modality": "blind",
                               "rendered_steps_per_s": round(rendered, 1),
+                              "rendered_unchunked_steps_per_s": round(unchunked, 1),
                               "placeholder_steps_per_s": round(placeholder, 1),
                               "ms_per_step_rendered": round(1e3 / rendered, 3), "compile_s": round(compile_s, 2)}),
                   flush=True)

@@ -15,8 +15,10 @@ Why render instead of tabulating (DESIGN.md, "the hard part is memory"): exact s
 cost N * 4 * N * 65 * 69 * 2 values per scene and per sound: 1.4 GB in float16 for the 140-node
 Replica-like scene, 12.7 GB for the 9 training scenes padded to 140 nodes, for *one* sound. The
 taps cost about N^2 * (13 K + 16) bytes: 8.7 MB per slot of that bank at K = 32, and the clip
-spectra 8 * 46081 bytes per sound (0.37 MB at 44.1 kHz; 37.6 MB for all 102). The price is compute: 4 rfft and 2 irfft of
-``fft_length(T)`` points plus the STFT per step (measured in ``experiments/bench_audio.py``).
+spectra 8 * 46081 bytes per sound (0.37 MB at 44.1 kHz; 37.6 MB for all 102). The price is compute: 2 rfft and 2 irfft of
+``fft_length(T)`` points plus the STFT per step, which bound its cost (measured in ``experiments/bench_audio.py``;
+docs/audio.md, "Rendering in chunks"). Vmapped, as the env runs it, a batch is rendered ``render_chunk``
+observations at a time.
 
 Padding follows ``SceneBank.stack``: scene slots and nodes past a scene's end have zero gains
 (silence, never served: the env only samples real nodes), padded rooms a T60 of 1 s and no tail.
