@@ -13,8 +13,31 @@ update's time.
     python experiments/bench_train.py --envs 16 64 --host-devices 2   # data parallel over 2 cores
     python experiments/bench_train.py --envs 5 --scenes builtin       # placeholder audio, text maps
     python experiments/bench_train.py --envs 5 --encoder-chunk 0 50   # encoders in chunks, A/B
+    python experiments/bench_train.py --envs 16 --peer PEER.py --peer-python /path/to/torch/venv/bin/python
 
 It runs unchanged on a GPU, where the absolute rate is the figure that counts.
+
+Memory: before running a configuration it compiles it and reads XLA's own estimate
+(``memory_analysis()``: arguments + outputs + temporaries, less what is aliased) of the update and
+of the model-only bound. When that exceeds the budget (``--memory-budget-gb``, default: the
+machine's available memory less 1 GB) it retries with the encoders run in chunks
+(``PPOConfig.encoder_chunk``, the same values and gradients, activations recomputed), halving the
+chunk until it fits, and says so in the line (``encoder_chunk``, ``notes``); if no chunk
+fits, it prints a ``skipped`` line instead of running out of memory.
+
+The peer (``--peer``): a script that trains the same network elsewhere and prints one JSON line
+with ``learner_sps`` (the team's PyTorch transcription of the SoundSpaces AV-Nav learner, run as
+``PYTHON PEER.py NUM_ENVS``; it times the learner only, without a simulator or audio). For each
+number of environments it runs right after this script's own measurement, in the same invocation,
+and the line then carries ``peer_steps_per_s`` and ``ratio_vs_peer``. The peer runs under
+``--peer-python`` (default: this interpreter), which must be able to import torch; torch is not a
+dependency of this project, so install it in a separate environment. Without ``--peer``, or when
+torch is not importable there, the script says so and measures only itself. The peer gets the
+caller's environment without the allocator tunables added below (``--peer-malloc-tunables`` gives
+it the same ones).
+
+Before jax starts, the allocator tunables and the YNN reduction fix are set
+(``experiments/runtime_flags.py``); the first line printed says which flags are in force.
 """
 
 from __future__ import annotations
@@ -27,23 +50,92 @@ import statistics
 import sys
 import time
 
+import os
+import subprocess
+
 if __name__ == "__main__":
     from host_devices import apply_host_devices_flag
+    from runtime_flags import prepare
 
+    prepare()  # allocator tunables (re-exec) and XLA flags, before jax is imported
     apply_host_devices_flag()  # before jax is imported
 
 import jax
 
 from fsaavn_jax.audio.tap_bank import procedural_audio_bank
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
+from fsaavn_jax.models.encoders import phase_chain_default
 from fsaavn_jax.models.policy import ActorCritic, apply_in_chunks
 from fsaavn_jax.ppo import PPOConfig, make_train, policy_config_for, shard_runner
 from fsaavn_jax.scenes import SceneBank, builtin_scenes
+from runtime_flags import MALLOC_TUNABLES, describe, peer_env
 
 
 def peak_rss_mb() -> float:
     kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return kb / 1024 if sys.platform != "darwin" else kb / 2**20
+
+
+def available_gb() -> float:
+    """MemAvailable of /proc/meminfo in GB (inf where there is none)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) / 2**20
+    except OSError:
+        pass
+    return float("inf")
+
+
+def compiled_gb(compiled) -> float | None:
+    """XLA's memory estimate of a compiled program in GB: arguments + outputs + temporaries, less
+    the aliased (donated) bytes; None when the backend gives none."""
+    try:
+        m = compiled.memory_analysis()
+    except Exception:  # noqa: BLE001 - not every backend implements it
+        return None
+    if m is None:
+        return None
+    total = (m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes
+             - m.alias_size_in_bytes)
+    return total / 2**30
+
+
+def smaller_chunk(chunk: int, minibatch: int, smallest: int = 50) -> int | None:
+    """The largest encoder chunk at most half of ``chunk`` (0: the whole minibatch) that divides
+    the minibatch, or None below ``smallest`` samples (chunks that small cost more time than the
+    memory they save is worth here: docs/benchmarks.md, session 3)."""
+    c = (chunk or minibatch) // 2
+    while c >= smallest and minibatch % c:
+        c -= 1
+    return c if c >= smallest else None
+
+
+def torch_importable(python: str) -> str | None:
+    """The torch version importable by ``python``, else None."""
+    try:
+        out = subprocess.run([python, "-c", "import torch; print(torch.__version__)"], capture_output=True,
+                             text=True, timeout=300)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def run_peer(python: str, script: str, num_envs: int, same_tunables: bool) -> dict:
+    """Run the peer script for ``num_envs`` and return its JSON line (``learner_sps``...)."""
+    env = peer_env()
+    if same_tunables:
+        env["GLIBC_TUNABLES"] = MALLOC_TUNABLES
+    t0 = time.perf_counter()
+    out = subprocess.run([python, script, str(num_envs)], capture_output=True, text=True, env=env)
+    if out.returncode != 0:
+        raise RuntimeError(f"peer {script} failed ({out.returncode}): {out.stderr[-2000:]}")
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
+    result = json.loads(lines[-1])
+    result["wall_s"] = round(time.perf_counter() - t0, 1)
+    result["GLIBC_TUNABLES"] = env.get("GLIBC_TUNABLES", "(unset)")
+    return result
 
 
 def timed(fn, *args, repeats: int):
@@ -72,7 +164,36 @@ def main():
     ap.add_argument("--num-scenes", type=int, default=None, help="procedural scenes to load (default: all 9)")
     ap.add_argument("--encoder-chunk", type=int, nargs="+", default=[0],
                     help="PPOConfig.encoder_chunk values to compare in the same run (0: encoders in one pass)")
+    ap.add_argument("--memory-budget-gb", type=float, default=None,
+                    help="largest XLA memory estimate to run (default: available memory less 1 GB)")
+    ap.add_argument("--peer", default=None,
+                    help="a peer training script printing a JSON line with learner_sps, run as PYTHON PEER NUM_ENVS "
+                         "after each measurement (the team's PyTorch AV-Nav anchor); the ratio is printed")
+    ap.add_argument("--peer-python", default=sys.executable, help="interpreter for --peer (needs torch)")
+    ap.add_argument("--peer-malloc-tunables", action="store_true",
+                    help="give the peer the same GLIBC_TUNABLES as this process")
+    ap.add_argument("--phase-chain", nargs="+", choices=["on", "off"], default=["on"],
+                    help="compare the CNN encoders' phase-major chaining on and off in the same run "
+                         "(encoders.phase_chain_default; 'on' is the default code path)")
+    ap.add_argument("--estimate-only", action="store_true",
+                    help="compile each configuration and print XLA's memory estimate, without running it")
     args = ap.parse_args()
+    print(json.dumps(describe()), flush=True)
+    peer = None
+    if args.peer is None:
+        print(json.dumps({"bench": "peer", "note": "no --peer script given: measuring this project only"}), flush=True)
+    elif not os.path.exists(args.peer):
+        print(json.dumps({"bench": "peer", "note": f"peer script {args.peer} not found: measuring this project only"}),
+              flush=True)
+    else:
+        version = torch_importable(args.peer_python)
+        if version is None:
+            print(json.dumps({"bench": "peer", "note": f"torch is not importable by {args.peer_python}: "
+                              "measuring this project only (pass --peer-python)"}), flush=True)
+        else:
+            peer = args.peer
+            print(json.dumps({"bench": "peer", "script": peer, "python": args.peer_python, "torch": version}),
+                  flush=True)
 
     if args.scenes == "builtin":
         bank, audio = SceneBank.stack(builtin_scenes("replica", image_size=args.image_size)), None
@@ -82,71 +203,127 @@ def main():
     env = AVNavEnv(bank, EnvConfig(modality=args.modality, reward="soundspaces"))
     params = env.default_params.replace(audio=audio)
     policy = ActorCritic(policy_config_for(env, fusion=args.fusion, hidden_size=args.hidden))
-    for n, chunk in itertools.product(args.envs, args.encoder_chunk):
+    peer_results = {}
+    for n, chunk0, chain in itertools.product(args.envs, args.encoder_chunk, args.phase_chain):
+        if jax.device_count() > 1 and n % jax.device_count():
+            continue
+        with phase_chain_default(chain == "on"):  # the encoders are traced inside
+            line = bench_one(args, env, params, policy, n, chunk0, chain, peer, peer_results)
+        print(json.dumps(line), flush=True)
+
+
+def bench_one(args, env, params, policy, n, chunk, chain, peer, peer_results):
+    """One configuration's JSON line (see the module docstring)."""
+    budget = args.memory_budget_gb if args.memory_budget_gb is not None else available_gb() - 1.0
+    notes = []
+    while True:
         ppo = PPOConfig(num_envs=n, num_steps=args.steps, num_updates=1000, encoder_chunk=chunk)
         trainer = make_train(ppo, env, params, policy)
         runner = jax.jit(trainer.init)(jax.random.PRNGKey(0))
         if jax.device_count() > 1:
-            if n % jax.device_count():
-                continue
             runner = shard_runner(runner)
         t0 = time.perf_counter()
         compiled = trainer.chunk.lower(runner, 1).compile()
         compile_s = time.perf_counter() - t0
-        update_s, (runner, _) = timed(compiled, runner, repeats=args.repeats)
+        est = compiled_gb(compiled)
+        if est is None or est <= budget:
+            break
+        notes.append(f"encoder_chunk={chunk}: XLA estimate {est:.1f} GB > budget {budget:.1f} GB")
+        chunk = smaller_chunk(chunk, n * args.steps)
+        if chunk is None:
+            break
+        del compiled, runner, trainer
+    if est is not None and est > budget:
+        return {"bench": "train", "num_envs": n, "phase_chain": chain, "skipped": True, "notes": "; ".join(notes),
+                "estimate_gb": round(est, 1), "budget_gb": round(budget, 1)}
+    if args.estimate_only:
+        return {"bench": "train", "num_envs": n, "phase_chain": chain, "estimate_only": True, "encoder_chunk": chunk,
+                "estimate_gb": round(est, 2) if est is not None else None, "budget_gb": round(budget, 1),
+                "compile_s": round(compile_s, 1), **({"notes": "; ".join(notes)} if notes else {})}
+    update_s, (runner, _) = timed(compiled, runner, repeats=args.repeats)
+    del compiled
 
-        # The model-only bound on the same data: a batched forward over the rollout plus the
-        # epochs' forward+backward passes (the encoders chunked as the loss runs them).
-        *_, traj = jax.jit(trainer.rollout)(runner)
-        p = runner.train_state.params
-        h0 = runner.hidden
+    # The model-only bound on the same data: a batched forward over the rollout plus the
+    # epochs' forward+backward passes (the encoders chunked as the loss runs them).
+    *_, traj = jax.jit(trainer.rollout)(runner)
+    p = runner.train_state.params
+    h0 = runner.hidden
 
-        def apply(p, h0, traj, chunk=0):
-            if chunk:
-                return apply_in_chunks(policy, {"params": p}, h0, (traj.obs, traj.first), chunk)
-            return policy.apply({"params": p}, h0, (traj.obs, traj.first))
+    def apply(p, h0, traj, chunk=chunk):
+        if chunk:
+            return apply_in_chunks(policy, {"params": p}, h0, (traj.obs, traj.first), chunk)
+        return policy.apply({"params": p}, h0, (traj.obs, traj.first))
 
-        def loss(p, h0, traj):
-            _, logits, value = apply(p, h0, traj, chunk)
-            return jax.nn.log_softmax(logits).mean() + value.mean()
+    def loss(p, h0, traj):
+        _, logits, value = apply(p, h0, traj, chunk)
+        return jax.nn.log_softmax(logits).mean() + value.mean()
 
-        # The rollout is an argument, not a closure: captured arrays would become constants.
-        @jax.jit
-        def model_only(p, h0, traj):
-            fwd = apply(p, h0, traj)[2].sum()
+    # The rollout is an argument, not a closure: captured arrays would become constants.
+    @jax.jit
+    def model_only(p, h0, traj):
+        fwd = apply(p, h0, traj)[2].sum()
 
-            # Each epoch's gradient feeds the next epoch's parameters, as in training, so that XLA
-            # cannot merge the identical passes into one.
-            def epoch(p, _):
-                g = jax.grad(loss)(p, h0, traj)
-                return jax.tree_util.tree_map(lambda a, b: a - 1e-6 * b, p, g), None
+        # Each epoch's gradient feeds the next epoch's parameters, as in training, so that XLA
+        # cannot merge the identical passes into one.
+        def epoch(p, _):
+            g = jax.grad(loss)(p, h0, traj)
+            return jax.tree_util.tree_map(lambda a, b: a - 1e-6 * b, p, g), None
 
-            p, _ = jax.lax.scan(epoch, p, None, length=ppo.update_epochs)
-            return fwd + jax.tree_util.tree_leaves(p)[0].sum()
+        p, _ = jax.lax.scan(epoch, p, None, length=ppo.update_epochs)
+        return fwd + jax.tree_util.tree_leaves(p)[0].sum()
 
-        bound_s, _ = timed(model_only, p, h0, traj, repeats=args.repeats)
-        steps = n * args.steps
-        print(json.dumps({
-            "bench": "train",
-            "num_envs": n,
-            "rollout_steps": args.steps,
-            "fusion": args.fusion,
-            "modality": args.modality,
-            "image_size": args.image_size,
-            "hidden": args.hidden,
-            "scenes": args.scenes,
-            "encoder_chunk": chunk,
-            "env_steps_per_s": round(steps / update_s, 1),
-            "update_s": round(update_s, 2),
-            "model_bound_steps_per_s": round(steps / bound_s, 1),
-            "loop_fraction": round(bound_s / update_s, 3),
-            "compile_s": round(compile_s, 1),
-            "peak_rss_mb": round(peak_rss_mb()),
-            "conv_impl": policy.config.conv_impl,
-            "backend": jax.default_backend(),
-            "devices": jax.device_count(),
-            "jax": jax.__version__,
-        }), flush=True)
+    bound_compiled = model_only.lower(p, h0, traj).compile()
+    bound_est = compiled_gb(bound_compiled)
+    if bound_est is not None and bound_est > budget:
+        bound_s = None
+        notes.append(f"model bound not run: XLA estimate {bound_est:.1f} GB > budget {budget:.1f} GB")
+    else:
+        bound_s, _ = timed(bound_compiled, p, h0, traj, repeats=args.repeats)
+    del bound_compiled
+    steps = n * args.steps
+    rate = steps / update_s
+    peer_line = {}
+    if peer is not None:
+        if n not in peer_results:  # once per number of envs, right after this script's first measurement
+            try:
+                peer_results[n] = run_peer(args.peer_python, peer, n, args.peer_malloc_tunables)
+            except RuntimeError as e:  # the peer's failure must not lose this script's measurement
+                peer_results[n] = {"error": str(e)[-500:]}
+        result = peer_results[n]
+    if peer is not None and "error" in result:
+        peer_line = {"peer_error": result["error"]}
+    elif peer is not None:
+        if result.get("steps") not in (None, args.steps):
+            notes.append(f"the peer's rollouts are {result['steps']} steps, this run's {args.steps}")
+        peer_line = {"peer_steps_per_s": result["learner_sps"], "ratio_vs_peer": round(rate / result["learner_sps"], 3),
+                     "peer": {k: result[k] for k in ("anchor", "torch", "threads", "envs", "rollout_s", "update_s",
+                                                     "wall_s", "GLIBC_TUNABLES") if k in result}}
+    return {
+        "bench": "train",
+        "num_envs": n,
+        "rollout_steps": args.steps,
+        "fusion": args.fusion,
+        "modality": args.modality,
+        "image_size": args.image_size,
+        "hidden": args.hidden,
+        "scenes": args.scenes,
+        "encoder_chunk": chunk,
+        "phase_chain": chain,
+        "env_steps_per_s": round(rate, 1),
+        "update_s": round(update_s, 2),
+        "model_bound_steps_per_s": round(steps / bound_s, 1) if bound_s else None,
+        "loop_fraction": round(bound_s / update_s, 3) if bound_s else None,
+        **peer_line,
+        "compile_s": round(compile_s, 1),
+        "estimate_gb": round(est, 2) if est is not None else None,
+        "bound_estimate_gb": round(bound_est, 2) if bound_est is not None else None,
+        **({"notes": "; ".join(notes)} if notes else {}),
+        "peak_rss_mb": round(peak_rss_mb()),
+        "conv_impl": policy.config.conv_impl,
+        "backend": jax.default_backend(),
+        "devices": jax.device_count(),
+        "jax": jax.__version__,
+    }
 
 
 if __name__ == "__main__":

@@ -35,10 +35,20 @@ f32[Cout], the same names as ``flax.linen.Conv``):
   layer compiles in 0.14 s instead of 2.1 s and runs 2x faster.
 
 ``"auto"`` picks im2col on the CPU backend and native elsewhere (cuDNN convs are fast).
+
+On top of im2col, :class:`CNNEncoder` chains conv0 -> conv1 "phase-major" where conv1's stride
+divides its kernel (the visual and Replica audio CNNs): conv0 writes its output already folded
+into conv1's 2x2 blocks, so that fold is no separate strided gather (and scatter, backward).
+Measured per layer and per pair, forward+backward, interleaved in one run
+(``experiments/roofline.py --only conv_layers``, docs/benchmarks.md session 4): im2col with
+space-to-depth is the fastest of (im2col s2d, im2col k*k slices, native CNHW, native NHWC) for
+each 8x8/4 and 4x4/2 layer, k*k-slice im2col for the 3x3 layers, and the chained pair beats the
+unchained one, so that is the default.
 """
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -194,6 +204,22 @@ def im2col_conv_cnhw(x: jax.Array, kernel: jax.Array, stride: int, space_to_dept
 # f32[C*s*s, N, H/s, W/s], row (c, p, q), element [(c,p,q), n, u, v] = X[c, n, s*u+p, s*v+q].
 
 
+_PHASE_CHAIN_DEFAULT = [True]
+
+
+@contextlib.contextmanager
+def phase_chain_default(on: bool):
+    """Within this block, encoders built with ``phase_chain=None`` chain (on) or not (off) when
+    they are traced, so that a benchmark can compare both in one process without new config
+    fields (experiments/bench_train.py --phase-chain on off). Restored on exit."""
+    before = _PHASE_CHAIN_DEFAULT[0]
+    _PHASE_CHAIN_DEFAULT[0] = bool(on)
+    try:
+        yield
+    finally:
+        _PHASE_CHAIN_DEFAULT[0] = before
+
+
 def phase_chainable(next_kernel: int | None, next_stride: int | None) -> bool:
     """Whether a conv followed by a (next_kernel, next_stride) conv can hand it a folded input:
     the next stride must exceed 1 and divide its kernel (8/4, 4/2; not 3/2 or 3/1)."""
@@ -339,7 +365,8 @@ class CNNEncoder(nn.Module):
     is transposed once, and PyTorch's channel-major Flatten then needs only a swap of the two
     leading axes. Same params and values either way.
 
-    ``phase_chain`` (default: on with channel-major im2col) lets a conv whose successor's stride
+    ``phase_chain`` (default None: on with channel-major im2col, unless traced inside
+    :func:`phase_chain_default` (False)) lets a conv whose successor's stride
     divides its kernel (conv0 -> conv1 of the visual and Replica audio CNNs: 8x8/4 then 4x4/2)
     write its output already folded for it (:func:`im2col_conv_to_phase`), so conv1 builds its
     patches from stride-1 windows without a space-to-depth gather of its own. That conv's output
@@ -360,7 +387,9 @@ class CNNEncoder(nn.Module):
     def __call__(self, x: jax.Array) -> jax.Array:
         n = len(self.channels)
         cf = uses_channels_first(self.impl, self.channels_first)
-        chain = (cf and resolve_conv_impl(self.impl) == "im2col") if self.phase_chain is None else self.phase_chain
+        chain = self.phase_chain
+        if chain is None:
+            chain = _PHASE_CHAIN_DEFAULT[0] and cf and resolve_conv_impl(self.impl) == "im2col"
         chain = chain and not self.is_mutable_collection("intermediates")
         if cf:
             x = jnp.moveaxis(x, -1, 0)  # f32[C,B,H,W]
