@@ -284,6 +284,20 @@ def test_cnn_phase_chain_equals_native_and_unchained(maker, shape):
     assert rel_err(y, jax.jit(native.apply)(p, x)) < 1e-5
 
 
+def test_phase_chain_default_switches_the_traced_program():
+    from fsaavn_jax.models.encoders import phase_chain_default
+
+    enc = make_visual_cnn(impl="im2col")
+    x = jnp.zeros((1, 128, 128, 1))
+    p = jax.eval_shape(enc.init, key(0), x)
+    trace = lambda: str(jax.make_jaxpr(enc.apply)(p, x))  # noqa: E731
+    on = trace()
+    with phase_chain_default(False):
+        off = trace()
+    assert off != on and trace() == on  # restored on exit
+    assert off == str(jax.make_jaxpr(dataclasses.replace(enc, phase_chain=False).apply)(p, x))
+
+
 def test_conv2d_any_leading_dims():
     conv = Conv2D(4, 3, 2, impl="im2col")
     x = jnp.ones((2, 3, 9, 9, 1))
