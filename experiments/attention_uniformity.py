@@ -15,15 +15,17 @@ is refused (pass one of its variant directories).
 
 At initialisation, every reading (no ``--run``)::
 
-    python experiments/attention_uniformity.py [--fusions fsa fsa2 fsa-cat fsa4 fsa8]
+    python experiments/attention_uniformity.py [--fusions fsa fsa2 fsa-cat fsa4 fsa8] [--preset paper]
         [--env replica] [--scenes procedural] [--num-scenes 1] [--image-size 128]
         [--hidden-size 512] [--modality depth] [--seed 0] [--num-envs 4] [--num-steps 64]
+        [--features rollout|relu-normal]
 
 initialises each reading's policy with the same seed (the encoders' parameters are then the same
 in every policy: Flax derives them from the module path), collects one rollout with the first
 reading's freshly initialised policy, and measures every reading on those same observations. The
 defaults are the paper's sizes (512-wide encoders, so N = 1024 fused features) on procedural
-scenes with rendered audio.
+scenes with rendered audio; ``--preset tiny`` gives the tiny preset's sizes and room (to compare
+with a tiny-preset run at its initialisation).
 
 Prints one table row per reading (over the T x E samples: mean and min of the entropy ratio,
 median and max of the row max/min ratio, max of the deviations) and, with ``--json OUT``, writes
@@ -59,13 +61,16 @@ def parse_args(argv=None):
                     help="scenes to roll out in (--run only; default: train)")
     ap.add_argument("--fusions", nargs="+", default=list(ATTENTION_FUSIONS), choices=ATTENTION_FUSIONS,
                     help="readings to initialise and measure (without --run)")
+    ap.add_argument("--preset", default="paper", choices=("paper", "smoke", "tiny"),
+                    help="train.py preset whose sizes (and, for tiny, text-map room) to use without --run "
+                         "(default: paper, 128 px views and 512-wide encoders)")
     ap.add_argument("--env", default="replica", choices=("replica", "mp3d"), help="without --run")
     ap.add_argument("--scenes", default="procedural", choices=("procedural", "builtin", "soundspaces"),
                     help="scene source without --run (as train.py's --scenes)")
     ap.add_argument("--data-dir", help="SoundSpaces data root for --scenes soundspaces")
     ap.add_argument("--num-scenes", type=int, default=1, help="scenes to load without --run")
-    ap.add_argument("--image-size", type=int, default=128, help="view side without --run (paper: 128)")
-    ap.add_argument("--hidden-size", type=int, default=512, help="encoder width without --run (paper: 512)")
+    ap.add_argument("--image-size", type=int, help="view side without --run (default: the preset's; paper: 128)")
+    ap.add_argument("--hidden-size", type=int, help="encoder width without --run (default: the preset's; paper: 512)")
     ap.add_argument("--modality", default="depth", choices=("depth", "rgb", "rgbd", "blind"), help="without --run")
     ap.add_argument("--seed", type=int, default=0, help="initialisation and rollout seed")
     ap.add_argument("--num-envs", type=int, default=4, help="environments in the rollout")
@@ -156,7 +161,7 @@ def main(argv=None):
         readings = [(fusion, policy, params)]
     else:
         config = train.resolve(train.TrainConfig(
-            preset="paper", env=args.env, scenes=args.scenes, data_dir=args.data_dir, num_scenes=args.num_scenes,
+            preset=args.preset, env=args.env, scenes=args.scenes, data_dir=args.data_dir, num_scenes=args.num_scenes,
             image_size=args.image_size, hidden_size=args.hidden_size, modality=args.modality, seed=args.seed,
             name="attention-uniformity"))
         env, env_params, where = train.build_env(config)
@@ -169,8 +174,8 @@ def main(argv=None):
         obs = None
         if args.features == "rollout":  # one rollout, with the first reading's policy, for all
             obs = collect(readings[0][1], readings[0][2], env, env_params, args)
-        setup = dict(run=None, init_seed=args.seed, rollout_policy=args.fusions[0], env=args.env,
-                     scenes=where, image_size=args.image_size, hidden_size=args.hidden_size,
+        setup = dict(run=None, init_seed=args.seed, rollout_policy=args.fusions[0], preset=args.preset,
+                     env=args.env, scenes=where, image_size=config.image_size, hidden_size=config.hidden_size,
                      modality=args.modality)
     samples = args.num_envs * args.num_steps
     for fusion, policy, params in readings:
