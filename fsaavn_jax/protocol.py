@@ -170,12 +170,15 @@ _PAPER = Protocol(
     per_env={"replica": dict(num_envs=5, num_updates=40_000), "mp3d": dict(num_envs=10, num_updates=60_000)},
     seeds=5, episodes=1000, trials=5, envs=("replica", "mp3d"),
     splits={t: ("telephone", "heard", "unheard") for t in TABLES},
-    expected_steps_per_s=100.0,  # rows x seeds on this 2-core CPU (docs/results.md); a GPU is far faster
-    expected_eval_steps_per_s=300.0,
+    expected_steps_per_s=100.0,  # 128 px on this 2-core CPU (docs/benchmarks.md: 63-131); a GPU is far faster
+    expected_eval_steps_per_s=60.0,
 )
 
-# The cpu protocol; docs/results.md gives the measurements each number comes from.
-CPU_STEPS_PER_SEED = 1_200_000
+# The cpu protocol; docs/results.md gives the measurements each number comes from. The budget:
+# the probe run (FSA, depth, Telephone) jumped from a training SRT below 0.1 to 0.3-0.65 between
+# 220k and 260k env steps and had a test-scene SRT of 0.48 at 264k; twice that covers seeds that
+# jump later.
+CPU_STEPS_PER_SEED = 480_000
 _CPU = Protocol(
     name="cpu",
     train=dict(preset="paper", scenes="procedural", num_envs=16, num_steps=150, image_size=64, hidden_size=512,
@@ -184,8 +187,8 @@ _CPU = Protocol(
     seeds=3, episodes=200, trials=1, envs=("replica",),
     splits={"table1": ("telephone", "unheard"), "table2": ("telephone",), "table3": ("telephone",),
             "controls": ("telephone",)},
-    expected_steps_per_s=175.0,
-    expected_eval_steps_per_s=300.0,
+    expected_steps_per_s=175.0,  # the probe's first minutes with the machine to itself: 177-187
+    expected_eval_steps_per_s=60.0,  # the probe's test evaluation, 100 episodes, machine shared: 62
 )
 
 # Smoke: the smallest schedule that still trains, evaluates on unseen test scenes and tabulates.
