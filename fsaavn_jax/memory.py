@@ -13,9 +13,9 @@
 ``check_memory`` compares it with the memory of the device that runs the program (a GPU's
 ``bytes_limit``; on a CPU the machine's MemTotal and MemAvailable) and refuses a program that
 cannot fit, or warns when it would take most of what is free. The factor and the fixed overhead
-were measured on the tiny preset (docs/training.md, "Reliability": peak RSS against the estimate);
-it is an estimate, good to a factor of about two, meant to catch a ``--num-envs 100000``
-before it allocates, not to plan a machine to the last gigabyte.
+were fitted to the peak RSS of the tiny preset on a CPU (below; docs/training.md, "Reliability");
+other networks and a GPU's allocator differ, so it is an estimate, meant to catch a
+``--num-envs 100000`` before it allocates, not to plan a machine to the last gigabyte.
 """
 
 from __future__ import annotations
@@ -29,8 +29,12 @@ import numpy as np
 
 from fsaavn_jax.cli_errors import UsageError
 
-ACTIVATION_FACTOR = 8.0
-# The Python process, JAX/XLA runtime and compiled code on a CPU, before any training array.
+# Fitted to the peak RSS of the tiny preset (2 updates, jax 0.10.2 on CPU): 1.34 GB at 16
+# environments, 5.9 GB at 256, i.e. 19 MB per environment of 32 steps of 52 kB observations:
+# 11.4 x the rollout's observation bytes, of which the rollout itself is 1.
+ACTIVATION_FACTOR = 10.0
+# The Python process, JAX/XLA runtime and compiled code on a CPU, before any training array
+# (the same fit's intercept: 1.04 GB).
 BASE_BYTES = 1.0e9
 
 
@@ -49,6 +53,10 @@ class Estimate:
     @property
     def total(self) -> int:
         return 2 * self.state + self.rollout + self.activations + self.base
+
+    def describe(self) -> str:
+        return (f"about {_gb(self.total)}: state {_gb(self.state)} (x2), rollout {_gb(self.rollout)}, "
+                f"backward pass {_gb(self.activations)}, runtime {_gb(self.base)}")
 
 
 def estimate(like, num_steps: int, num_minibatches: int) -> Estimate:
@@ -94,10 +102,8 @@ def check_memory(est: Estimate, scale_flags: str, log=print) -> None:
     set the size, for the message."""
     what, total, avail = device_memory()
     need = est.total
-    detail = (f"state {_gb(est.state)} (x2), rollout {_gb(est.rollout)}, backward pass {_gb(est.activations)}, "
-              f"runtime {_gb(est.base)}")
     if total is not None and need > total:
-        raise UsageError(f"{scale_flags}: the training program needs about {_gb(need)} ({detail}), more than "
+        raise UsageError(f"{scale_flags}: the training program needs {est.describe()}; more than "
                          f"{what} ({_gb(total)}); use smaller values (or --no-memory-check to try anyway)")
     if avail is not None and need > 0.8 * avail:
-        log(f"warning: the training program needs about {_gb(need)} ({detail}); {_gb(avail)} of {what} is free now")
+        log(f"warning: the training program needs {est.describe()}; {_gb(avail)} of {what} is free now")

@@ -239,6 +239,14 @@ def build_env(config: TrainConfig, scene_split: str = "train", sound_subset: str
                                                progress=True)
         scenes = report.scene_objects
         missing = sum(report.missing_rir_pairs.values())
+        total = sum(a.total_pairs for a in report.audio.values())
+        if total and missing == total:  # every sound would be silence: nothing to navigate by
+            raise ValueError(f"{data_dir}: all {total} RIR pairs of the {config.env} {scene_split} scenes are missing "
+                             "(binaural_rirs/ holds none of them; see docs/soundspaces.md)")
+        for name, a in report.audio.items():
+            if a.total_pairs and a.missing_pairs == a.total_pairs:
+                print(f"warning: {data_dir}: scene {name} has none of its {a.total_pairs} RIR pairs (silent there)",
+                      file=sys.stderr)
         where = (f"{int(bank.scene_mask.sum())} SoundSpaces {config.env} {scene_split} scenes from {data_dir}, "
                  f"{audio.num_sounds} sound(s); RIR pairs missing (masked): {missing}")
     else:
@@ -252,6 +260,8 @@ def build_env(config: TrainConfig, scene_split: str = "train", sound_subset: str
         audio = procedural_tap_bank(procedural, bank, config.split, sound_subset)
         where = (f"{int(bank.scene_mask.sum())} procedural {config.env} {scene_split} scenes, "
                  f"{audio.num_sounds} {config.split}/{sound_subset} sound(s), rendered binaural audio")
+    if config.hearing == "deaf":
+        where += "; deaf: the agent's spectrogram is all zeros"
     env = AVNavEnv(bank, EnvConfig(modality=config.modality, reward=config.reward, hearing=config.hearing))
     env_params = env.default_params.replace(max_steps=config.max_episode_steps, p_move=config.p_move,
                                             distance_reward_scale=config.distance_reward_scale, audio=audio)
@@ -690,6 +700,7 @@ def _train(config: TrainConfig, signals: StopSignals, memory_check: bool) -> str
             scale = "--num-envs / --num-steps / --image-size" + (" / --num-seeds" if members.size > 1 else "")
             check_memory(est, f"{scale} ({config.num_envs} x {config.num_steps}, {config.image_size} px, "
                               f"{members.size} member(s))")
+            print(f"memory estimate: {est.describe()}")
         if sweep:
             print(f"sweep {root}: {len(variants)} variants ({'; '.join(v.label for v in variants)}) x {len(seeds)} "
                   f"seed(s) = {members.size} members in one program")
