@@ -23,7 +23,10 @@ of the model-only bound. When that exceeds the budget (``--memory-budget-gb``, d
 machine's available memory less 1 GB) it retries with the encoders run in chunks
 (``PPOConfig.encoder_chunk``, the same values and gradients, activations recomputed), halving the
 chunk until it fits, and says so in the line (``encoder_chunk``, ``notes``); if no chunk
-fits, it prints a ``skipped`` line instead of running out of memory.
+fits, it prints a ``skipped`` line instead of running out of memory. The estimate covers XLA's
+buffers of that one program, not the process: at 16 environments it said 3.6 GB for the update
+and 3.9 GB for the bound while the process peaked at 8.6 GB resident (docs/benchmarks.md,
+session 4), so the budget is compared with what is free when each program is about to run.
 
 The peer (``--peer``): a script that trains the same network elsewhere and prints one JSON line
 with ``learner_sps`` (the team's PyTorch transcription of the SoundSpaces AV-Nav learner, run as
@@ -50,6 +53,8 @@ import statistics
 import sys
 import time
 
+import ctypes
+import gc
 import os
 import subprocess
 
@@ -122,8 +127,21 @@ def torch_importable(python: str) -> str | None:
     return out.stdout.strip() if out.returncode == 0 else None
 
 
+def release_memory() -> None:
+    """Hand this process's freed heap back to the kernel before a peer runs beside it: the
+    allocator tunables keep freed buffers (no trimming), and on a shared 24 GB machine our idle
+    heap plus the peer's once got this process OOM-killed. glibc's malloc_trim(0) releases free
+    pages regardless of the trim threshold; a no-op elsewhere."""
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 def run_peer(python: str, script: str, num_envs: int, same_tunables: bool) -> dict:
     """Run the peer script for ``num_envs`` and return its JSON line (``learner_sps``...)."""
+    release_memory()
     env = peer_env()
     if same_tunables:
         env["GLIBC_TUNABLES"] = MALLOC_TUNABLES
@@ -274,12 +292,14 @@ def bench_one(args, env, params, policy, n, chunk, chain, peer, peer_results):
 
     bound_compiled = model_only.lower(p, h0, traj).compile()
     bound_est = compiled_gb(bound_compiled)
+    if args.memory_budget_gb is None:  # what is free now, with the update's buffers still held
+        budget = available_gb() - 1.0
     if bound_est is not None and bound_est > budget:
         bound_s = None
         notes.append(f"model bound not run: XLA estimate {bound_est:.1f} GB > budget {budget:.1f} GB")
     else:
         bound_s, _ = timed(bound_compiled, p, h0, traj, repeats=args.repeats)
-    del bound_compiled
+    del bound_compiled, traj, runner, p, h0
     steps = n * args.steps
     rate = steps / update_s
     peer_line = {}
