@@ -106,11 +106,11 @@ def test_compiles_once_under_vmap_and_a_scene_swap(replica, batched):
     wenv, step, reset = batched
     params = wenv.default_params
     swapped = wenv.params_for(AVNavEnv.swap_scenes(params.env, SceneBank.stack(replica[::-1], max_nodes=128)))
-    e = 2
+    e = 3  # the batch size of the agreement test: one shape, one trace
     for p in (params, swapped):
         obs, state = reset(jax.vmap(sample_draws)(jax.random.split(jax.random.PRNGKey(3), e)), p)
         draws = jax.vmap(sample_macro_draws, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(4), e), 10)
-        obs, state, r, done, info = step(draws, state, jnp.array([22, 31]), p)
+        obs, state, r, done, info = step(draws, state, jnp.array([22, 31, 40]), p)
         assert obs["gm"].shape == (e, 24, 24, 2) and obs["am"].shape == (e, 20, 20, 1)
         assert obs["action_map"].shape == (e, 9, 9, 1) and r.shape == done.shape == (e,)
     space = wenv.observation_space()
