@@ -29,6 +29,9 @@ from fsaavn_jax.run_files import MetricsLog, RunFileError, read_metrics
 from fsaavn_jax.train import CSV_FIELDS, main, parse_args, run
 
 TINY = ["--preset", "tiny", "--updates-per-chunk", "2", "--checkpoint-every", "2"]
+# The runs below: the tiny preset with fewer, shorter environments (the same compiled program for
+# every test, in this process and in the subprocesses, which share the compilation cache).
+SMALL = [*TINY, "--num-envs", "4", "--num-steps", "8"]
 
 
 def _cli(capsys, argv):
@@ -127,6 +130,32 @@ def test_read_only_out_mount_is_one_line(capsys):
     # /proc refuses new directories even to root: the error the command sees on a read-only mount.
     status, err = _cli(capsys, [*TINY, "--out", "/proc/fsaavn-test", "--name", "r"])
     assert status == 2 and "fsaavn_jax: error: --out /proc/fsaavn-test: cannot write the run directory" in err
+
+
+def _soundspaces_layout(tmp_path, keep_rirs=True):
+    from fsaavn_jax.scenes import sets
+    from fsaavn_jax.scenes import soundspaces as ss
+
+    ps = ss.subscene(sets.load_procedural("mp3d", "train", image_size=64, indices=[0])[0], 8)
+    ss.export_soundspaces(ps, tmp_path / "data", "mp3d", sounds=("telephone",))
+    if not keep_rirs:
+        for d, _, files in os.walk(tmp_path / "data" / "binaural_rirs"):
+            for f in files:
+                os.unlink(os.path.join(d, f))
+    return tmp_path / "data"
+
+
+def test_soundspaces_errors_are_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("FSAAVN_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "bad" / "metadata").mkdir(parents=True)
+    flags = ["--preset", "smoke", "--env", "mp3d", "--scenes", "soundspaces", "--image-size", "64",
+             "--out", str(tmp_path / "runs")]
+    status, err = _cli(capsys, [*flags, "--data-dir", str(tmp_path / "bad")])
+    assert status == 2 and err.startswith(f"fsaavn_jax: error: {tmp_path / 'bad'}") and len(err.splitlines()) == 1
+    data = _soundspaces_layout(tmp_path, keep_rirs=False)
+    status, err = _cli(capsys, [*flags, "--data-dir", str(data)])
+    assert status == 2 and f"fsaavn_jax: error: {data}: all " in err and "RIR pairs of the mp3d train scenes are missing" in err
+    assert os.listdir(tmp_path / "runs") == []  # the refused runs left nothing
 
 
 def test_memory_estimate_refuses_before_allocating(tmp_path, capsys):
@@ -372,12 +401,12 @@ def _start(argv, out_path):
                             env=_env()), out
 
 
-def _wait_for(pred, proc, timeout=240.0):
+def _wait_for(pred, proc, timeout=240.0, poll=0.05):
     t0 = time.time()
     while not pred():
         if proc.poll() is not None or time.time() - t0 > timeout:
             return False
-        time.sleep(0.05)
+        time.sleep(poll)
     return True
 
 
@@ -394,14 +423,14 @@ def _data_rows(run_dir):
     return list(csv.DictReader(open(path))) if os.path.exists(path) else []
 
 
-def test_sigterm_saves_one_line_143_and_resumes_bitwise(tmp_path):
+def test_sigterm_saves_one_line_143_and_resumes_bitwise(tmp_path, capfd):
     """SIGTERM (what schedulers and ``timeout`` send) saves the last completed update, says so in
     one line, exits 143; the resumed run equals an uninterrupted one bitwise (on CPU)."""
-    flags = [*TINY, "--out", str(tmp_path)]
+    flags = [*SMALL, "--out", str(tmp_path)]
     straight = run(parse_args([*flags, "--name", "straight", "--num-updates", "6"]))
-    proc, out = _start([*flags, "--name", "term", "--num-updates", "40"], tmp_path / "term.log")
+    proc, out = _start([*flags, "--name", "term", "--num-updates", "400"], tmp_path / "term.log")
     run_dir = tmp_path / "term"
-    assert _wait_for(lambda: len(_data_rows(run_dir)) >= 1, proc), (tmp_path / "term.log").read_text()
+    assert _wait_for(lambda: len(_data_rows(run_dir)) >= 1, proc, poll=0.005), (tmp_path / "term.log").read_text()
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(120) == 143
     out.close()
@@ -411,6 +440,8 @@ def test_sigterm_saves_one_line_143_and_resumes_bitwise(tmp_path):
     saved = int(said[0].split("update ")[1].split(";")[0])
     assert saved in Checkpointer(str(run_dir), create=False).updates() and saved < 6 and "Traceback" not in log
     assert [int(r["update"]) for r in _data_rows(run_dir)][-1] >= saved
+    with pytest.raises(UsageError, match=f"--num-updates 1 is below the {saved} updates"):
+        run(parse_args(["--resume", str(run_dir), "--num-updates", "1"]))
     run(parse_args(["--resume", str(run_dir), "--num-updates", "6"]))
     for a, b in zip(_params(straight, 6), _params(run_dir, 6)):
         np.testing.assert_array_equal(a, b)
@@ -418,13 +449,30 @@ def test_sigterm_saves_one_line_143_and_resumes_bitwise(tmp_path):
     assert [r["update"] for r in rows_b] == ["2", "4", "6"]
     assert [r["total_loss"] for r in rows_a] == [r["total_loss"] for r in rows_b]
 
+    # The newest checkpoint corrupted on disk: resume skips it in one line and recomputes it.
+    ck = Checkpointer(str(run_dir), create=False)
+    assert ck.updates()[-2:] == [4, 6]
+    ck.close()
+    open(os.path.join(run_dir, "checkpoints", "6", "default", "manifest.ocdbt"), "wb").write(b"garbage")
+    capfd.readouterr()
+    run(parse_args(["--resume", str(run_dir), "--num-updates", "6"]))
+    out, err = capfd.readouterr()
+    skipped = [ln for ln in (out + err).splitlines() if ln.startswith("skipped")]
+    assert len(skipped) == 1 and f"checkpoint {run_dir}/checkpoints/6 does not restore (" in skipped[0]
+    assert "Traceback" not in out + err and "resumed from the checkpoint of update 4" in out
+    for a, b in zip(_params(straight, 6), _params(run_dir, 6)):
+        np.testing.assert_array_equal(a, b)
+    assert [r["update"] for r in _data_rows(run_dir)] == ["2", "4", "6"]
+
 
 def test_stopped_before_the_first_checkpoint_starts_again(tmp_path, capsys):
     """SIGTERM during compilation: one line, 143; ``--resume`` and the same ``--name`` both start
     the run again (they were "no checkpoint" and "already holds a run")."""
-    flags = [*TINY, "--out", str(tmp_path), "--name", "early", "--num-updates", "2"]
+    flags = [*SMALL, "--out", str(tmp_path), "--name", "early", "--num-updates", "2"]
     proc, out = _start(flags, tmp_path / "early.log")
-    assert _wait_for(lambda: "compiling" in (tmp_path / "early.log").read_text(), proc)
+    # The handlers are in place once the run's first line is out; SIGTERM then lands in start-up or
+    # compilation (taken when the compiler returns), before the first update.
+    assert _wait_for(lambda: "run " in (tmp_path / "early.log").read_text(), proc, poll=0.005)
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(120) == 143
     out.close()
@@ -438,8 +486,11 @@ def test_stopped_before_the_first_checkpoint_starts_again(tmp_path, capsys):
     import shutil
 
     shutil.rmtree(os.path.join(run_dir, "checkpoints", "2"))
+    partial = os.path.join(run_dir, "checkpoints", "2.orbax-checkpoint-tmp")
+    os.makedirs(os.path.join(partial, "default"))  # what a kill during orbax's write leaves
     run(parse_args(flags))
     assert "stopped before its first checkpoint: starting it again" in capsys.readouterr().out
+    assert not os.path.exists(partial) and Checkpointer(run_dir, create=False).updates() == [2]
     assert [r["update"] for r in _data_rows(run_dir)] == ["2"]
 
 
@@ -454,7 +505,7 @@ def test_signal_during_a_checkpoint_save_waits_for_it(tmp_path, monkeypatch, cap
 
     monkeypatch.setattr(Checkpointer, "save", save_then_signal)
     with pytest.raises(SystemExit) as info:
-        run(parse_args([*TINY, "--out", str(tmp_path), "--name", "int", "--num-updates", "6"]))
+        run(parse_args([*SMALL, "--out", str(tmp_path), "--name", "int", "--num-updates", "6"]))
     assert info.value.code == 130
     assert "interrupted (SIGINT): saved the checkpoint of update 2" in capsys.readouterr().out
     assert Checkpointer(str(tmp_path / "int"), create=False).updates() == [2]
