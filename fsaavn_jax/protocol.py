@@ -37,6 +37,8 @@ TABLE_TITLES = {
     "controls": "Controls: does the agent learn, and does it use the sound?",
 }
 TABLE1_FUSIONS = ("fsa", "concat", "emul", "em")
+# The other readings of Eq. 1 (docs/fusion.md), in Table 1 beside the paper's four rows.
+TABLE1_READINGS = ("fsa2", "fsa-cat", "fsa4", "fsa8")
 TABLE2_MODALITIES = ("depth", "rgb", "rgbd", "blind")
 TABLE2_FUSIONS = ("fsa", "concat")
 TABLE3_ENCODERS = ("cnn", "vit-v", "capsule-v")
@@ -44,7 +46,9 @@ TABLE3_ENCODERS = ("cnn", "vit-v", "capsule-v")
 CONTROLS = ("fsaavn", "random", "blind", "deaf")
 
 _FUSION_LABEL = {"fsa": "FSAAVN (FSA)", "concat": "SoundSpaces (Concat)", "emul": "SoundSpaces-EMul (EMul)",
-                 "em": "SoundSpaces-EM (EM)"}
+                 "em": "SoundSpaces-EM (EM)", "fsa2": "FSAAVN (FSA, 2 modality tokens)",
+                 "fsa-cat": "FSAAVN (FSA, (+) as concatenation)", "fsa4": "FSAAVN (FSA, 4 tokens)",
+                 "fsa8": "FSAAVN (FSA, 8 tokens)"}
 _ENCODER_LABEL = {"cnn": "CNN", "vit-v": "ViTScratch-V", "vit": "ViT", "capsule-v": "Capsule-V", "capsule": "Capsule"}
 
 
@@ -124,7 +128,7 @@ class Protocol:
         for env in self.envs:
             for split in self.splits.get(table, ()):
                 if table == "table1":
-                    out += [Row(env, split, fusion=f) for f in TABLE1_FUSIONS]
+                    out += [Row(env, split, fusion=f) for f in TABLE1_FUSIONS + TABLE1_READINGS]
                 elif table == "table2":
                     out += [Row(env, split, fusion=f, modality=m) for m in TABLE2_MODALITIES for f in TABLE2_FUSIONS]
                 elif table == "table3":

@@ -46,7 +46,9 @@ def test_paper_protocol_is_table_4():
     assert p.seeds == 5 and (p.episodes, p.trials) == (1000, 5)
     assert p.env_steps(r) == 5 * 150 * 40_000
     # Every family and sound split in every table: 2 x 3 columns.
-    assert len(p.rows("table1")) == 2 * 3 * 4 and len(p.rows("table2")) == 2 * 3 * 8
+    # Table 1: the paper's four fusions and the four other readings of Eq. 1 (docs/fusion.md).
+    assert len(p.rows("table1")) == 2 * 3 * 8 and len(p.rows("table2")) == 2 * 3 * 8
+    assert {r.fusion for r in p.rows("table1")} == {"fsa", "concat", "emul", "em", "fsa2", "fsa-cat", "fsa4", "fsa8"}
 
 
 @pytest.mark.parametrize("name", sorted(protocols.PROTOCOLS))
