@@ -7,7 +7,8 @@ and the clip spectra per sound; a split's telephone or unheard bank is the taps 
 sounds' spectra. (``bench_audio.py`` also measures every sound split, and the render cost.)
 """
 import argparse
-import time, json
+import json
+import time
 from fsaavn_jax.audio.tap_bank import procedural_audio_bank
 ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 ap.add_argument("--family", default="mp3d", choices=["replica", "mp3d"])

@@ -57,16 +57,6 @@ def median_ms(fn, args, repeats):
     return 1e3 * statistics.median(times)
 
 
-def median_ms(fn, args, repeats):
-    jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
-
-
 def interleaved_ms(fns, args, repeats):
     """{name: (median wall ms, min wall ms, median CPU ms)} per call of each of ``fns`` (same args),
     the calls interleaved round-robin so that a shared machine's load falls on all of them alike,

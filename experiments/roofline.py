@@ -197,7 +197,7 @@ def conv_layers(steps, envs, repeats):
                 continue
             (x, w0, _), (_, w1, _) = layer_inputs[i], layer_inputs[i + 1]
             ct = layer_inputs[i + 1][2]
-            k0, s0, k1_, s1 = kernels[i], strides[i], kernels[i + 1], strides[i + 1]
+            s0, k1_, s1 = strides[i], kernels[i + 1], strides[i + 1]
             blocks = next_blocks(*sizes[i + 1], k1_, s1)
 
             def chained(x, w0, w1):

@@ -10,7 +10,6 @@ from flax.traverse_util import flatten_dict
 
 from fsaavn_jax.models.capsule import CapsuleEncoder, capsule_param_count, squash
 from fsaavn_jax.models.encoders import (
-    CNNEncoder,
     Conv2D,
     audio_cnn_layers,
     cnn_output_hw,

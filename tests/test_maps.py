@@ -117,7 +117,8 @@ def test_accumulated_maps_and_crops_match_the_twin(replica, geometry):
                       M.egocentric_acoustic_map(maps, c, h, CFG.am_size),
                       M.action_map(maps, c, h, geometry.stride, CFG.action_map_size))
 
-    nodes = jnp.array([p[0] for p in poses]); heads = jnp.array([p[1] for p in poses])
+    nodes = jnp.array([p[0] for p in poses])
+    heads = jnp.array([p[1] for p in poses])
     maps, (gm, am, act) = jax.device_get(run(nodes, heads, jnp.asarray(intens)))
     twin = TwinMaps(geometry.lattice_shape, geometry.stride, CFG)
     for (n, h), i in zip(poses, intens):

@@ -130,7 +130,6 @@ def corridor():
     wenv = WaypointEnv(env, cfg)
     params = wenv.default_params.replace(env=wenv.default_params.env.replace(p_move=0.0))
     step = jax.jit(wenv.step_from_draws)
-    see = jax.jit(wenv.update_maps)
     twin = ReferenceWaypointEnv([scene], params.env, cfg)
 
     @jax.jit

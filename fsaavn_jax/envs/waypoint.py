@@ -33,7 +33,6 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
 from fsaavn_jax.envs import maps as M
