@@ -1,6 +1,6 @@
 """Physically based binaural room impulse responses for procedural scenes, as sparse tap tables.
 
-DESIGN.md ("Audio"): dense binaural RIR or spectrogram tables cost N*4*N*... values per scene per
+docs/design.md ("The audio-source interface"): dense binaural RIR or spectrogram tables cost N*4*N*... values per scene per
 sound, which cannot hold 102 sounds times many scenes. Procedural scenes instead keep, per ordered
 (receiver node r, source node s) pair, K *taps* (delay, gain, scene-frame arrival azimuth, whether
 the tap came through a wall), plus a few numbers per room for the late reverberant tail. The taps

@@ -15,7 +15,7 @@ jit-able function that also broadcasts over any leading batch axes:
 - ``center=True`` pads the signal by ``n_fft // 2`` on both sides so that frame ``t`` is centred on
   sample ``t * hop``; frames = ``1 + T // hop``. The SoundSpaces-era librosa (< 0.10) padded with
   ``'reflect'``; librosa 0.10 changed its default to ``'constant'`` (zeros). We follow the version
-  SoundSpaces ran with and DESIGN.md, and expose ``pad_mode`` for anyone comparing against a newer
+  SoundSpaces ran with (docs/design.md, "The audio-source interface"), and expose ``pad_mode`` for anyone comparing against a newer
   librosa.
 - ``skimage.measure.block_reduce`` pads each axis at its *end* with zeros (``cval=0``) to a
   multiple of the block and takes the plain mean, zeros included. So the last frequency block

@@ -3,7 +3,7 @@
 SoundSpaces (and the SoundSpaces loader, ``scenes/soundspaces.py``) gives one binaural room impulse
 response per (receiver node, heading, source node). The observation of a sound is
 
-    binaural_spectrogram(fftconvolve(clip, rir[:, ear])[:T])        (DESIGN.md "Audio")
+    binaural_spectrogram(fftconvolve(clip, rir[:, ear])[:T])        (docs/design.md, "The audio-source interface")
 
 with T = 1 s of samples, exactly as SoundSpaces' ``_compute_audiogoal`` convolves in full mode and
 keeps the first second, then ``SpectrogramSensor`` turns it into (65, F, 2). Only the first T samples

@@ -8,10 +8,10 @@ receiver node, heading, source node, sound) is rendered when the agent hears it:
 
 with H the binaural transfer function of the pair's K taps and room tail
 (``acoustics.binaural_transfer``). That is the exact waveform of ``acoustics.render_binaural_np``
-(clip convolved with the binaural RIR, truncated to 1 s, DESIGN.md "Audio") and the SoundSpaces
+(clip convolved with the binaural RIR, truncated to 1 s; docs/design.md, "The audio-source interface") and the SoundSpaces
 spectrogram of it, for any of the 102 sounds, and it follows the target as it moves.
 
-Why render instead of tabulating (DESIGN.md, "the hard part is memory"): exact spectrogram tables
+Why render instead of tabulating (docs/audio.md, "Rendering at every step, and why"): exact spectrogram tables
 cost N * 4 * N * 65 * 69 * 2 values per scene and per sound: 1.4 GB in float16 for the 140-node
 Replica-like scene, 12.7 GB for the 9 training scenes padded to 140 nodes, for *one* sound. The
 taps cost about N^2 * (13 K + 16) bytes: 8.7 MB per slot of that bank at K = 32, and the clip

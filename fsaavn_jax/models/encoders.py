@@ -27,12 +27,12 @@ Two conv implementations share one parameter layout (``kernel`` f32[k,k,Cin,Cout
 f32[Cout], the same names as ``flax.linen.Conv``):
 
 * ``"native"``: ``lax.conv_general_dilated``;
-* ``"im2col"``: k*k strided slices concatenated on the channel axis, then one matmul. XLA's CPU
-  convolution is effectively single-threaded; im2col made a full PPO iteration ~10x faster on the
-  2-core development machine (DESIGN.md, "Performance facts"). Where the stride divides the
+* ``"im2col"``: k*k strided slices concatenated on the channel axis, then one matmul. On the CPU it is
+  faster than XLA's native convolution (measured: docs/benchmarks.md, "The networks alone" and
+  "B=640"). Where the stride divides the
   kernel (8x8/4, 4x4/2, ViT 16x16/16) the input is first folded into stride x stride blocks
-  (space-to-depth), so 4 slices instead of 64 build the same patches: measured here, the 8x8/4
-  layer compiles in 0.14 s instead of 2.1 s and runs 2x faster.
+  (space-to-depth), so 4 slices instead of 64 build the same patches (per-layer timings of both
+  forms: docs/benchmarks.md, "Convolutions: the space-to-depth gather moves into the previous conv").
 
 ``"auto"`` picks im2col on the CPU backend and native elsewhere (cuDNN convs are fast).
 

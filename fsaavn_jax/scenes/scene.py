@@ -9,7 +9,7 @@ Conventions, shared by every module:
   plane. Nodes lie on a regular grid of pitch ``grid_size``.
 * Heading ``h`` in {0,1,2,3} faces the unit vector ``(cos(h*pi/2), sin(h*pi/2))``: 0 = +x (east),
   1 = +y (north), 2 = -x (west), 3 = -y (south). TurnLeft is counter-clockwise, ``h+1 mod 4``;
-  TurnRight is ``h-1 mod 4`` (SoundSpaces turns by 90 degrees on its grid, see DESIGN.md).
+  TurnRight is ``h-1 mod 4`` (SoundSpaces turns by 90 degrees on its grid; docs/design.md, "Scene").
 * ``neighbors[n, h]`` is the node that MoveForward reaches from ``n`` facing ``h``, or -1 when the
   move collides. SoundSpaces moves to the graph neighbour that lies in the facing direction; on a
   4-connected grid graph that is exactly one grid step along the heading vector.
