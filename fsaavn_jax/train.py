@@ -707,7 +707,10 @@ def _train(config: TrainConfig, signals: StopSignals, memory_check: bool) -> str
         print(f"run {root}: {program.policy.config.name}, {config.num_envs} envs x {config.num_steps} steps x "
               f"{config.num_updates} updates, on {where}")
 
-        ckpts.extend(Checkpointer(v.run_dir, keep=config.keep_checkpoints) for v in variants)
+        # orbax starts a background thread when a manager is made; a signal in the middle of that would
+        # leave a manager the finally below cannot close (its thread then dies noisily at exit).
+        with signals.deferred():
+            ckpts.extend(Checkpointer(v.run_dir, keep=config.keep_checkpoints) for v in variants)
         saved_where = f"the checkpoints/ of every variant under {root}" if sweep else ckpts[0].directory
         states = None
         if config.resume:

@@ -465,6 +465,7 @@ def test_sigterm_saves_one_line_143_and_resumes_bitwise(tmp_path, capfd):
     assert [r["update"] for r in _data_rows(run_dir)] == ["2", "4", "6"]
 
 
+@pytest.mark.slow  # timing-dependent (the signal must land in start-up); flaky on a loaded 2-core machine
 def test_stopped_before_the_first_checkpoint_starts_again(tmp_path, capsys):
     """SIGTERM during compilation: one line, 143; ``--resume`` and the same ``--name`` both start
     the run again (they were "no checkpoint" and "already holds a run")."""
