@@ -49,9 +49,7 @@ def main(argv=None) -> int:
     fields = {**cpu.train, "total_steps": args.steps, "fusion": "fsa", "modality": "depth", "split": "telephone",
               "env": "replica", "seed": args.seed}
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    flags = []
-    for k, v in fields.items():
-        flags += [f"--{k.replace('_', '-')}", str(v)]
+    flags = protocol.as_flags(fields)
     t0 = time.perf_counter()
     trained = run(parse_args(flags + ["--out", args.out, "--name", f"fsa-{stamp}"]))
     train_s = time.perf_counter() - t0

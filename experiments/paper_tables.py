@@ -33,13 +33,6 @@ from fsaavn_jax import protocol as protocols
 from fsaavn_jax.results import eval_files, is_complete, row_dir, write_tables
 
 
-def _flags(fields: dict) -> list[str]:
-    out = []
-    for k, v in fields.items():
-        out += [f"--{k.replace('_', '-')}", str(v)]
-    return out
-
-
 def plan(proto, rows, results_dir: str) -> list[str]:
     """The dry-run lines: each row, whether it is done, its env steps and expected wall-clock."""
     lines, total_s = [], 0.0
@@ -55,8 +48,8 @@ def plan(proto, rows, results_dir: str) -> list[str]:
     todo = sum(1 for r in rows if not is_complete(results_dir, r, proto.seeds))
     head = [f"protocol {proto.name}: {len(rows)} rows ({todo} to do), {proto.seeds} seeds each (vmapped), evaluation "
             f"{proto.episodes} test episodes x {proto.trials} trial(s) per seed",
-            f"train flags: {' '.join(_flags(proto.train))}",
-            *(f"  {env}: {' '.join(_flags(f))}" for env, f in proto.per_env.items()),
+            f"train flags: {' '.join(protocols.as_flags(proto.train))}",
+            *(f"  {env}: {' '.join(protocols.as_flags(f))}" for env, f in proto.per_env.items()),
             f"results: {results_dir}"]
     tail = [f"expected wall-clock of what is to do: {total_s / 3600:.1f} h at {proto.expected_steps_per_s:.0f} "
             f"training env-steps/s and {proto.expected_eval_steps_per_s:.0f} evaluation env-steps/s (the rates "
@@ -83,7 +76,7 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool) -> None
         # An earlier sitting trained part of it (or all): resume; finished runs return at once.
         run(parse_args(["--resume", run_path]))
     else:
-        run(parse_args(_flags(cfg) + ["--out", runs_dir, "--name", row.key]))
+        run(parse_args(protocols.as_flags(cfg) + ["--out", runs_dir, "--name", row.key]))
     train_s = time.perf_counter() - t0
     os.makedirs(out, exist_ok=True)
     t1 = time.perf_counter()

@@ -155,6 +155,14 @@ class Protocol:
         return cfg["num_envs"] * cfg["num_steps"] * cfg["num_updates"]
 
 
+def as_flags(fields: dict[str, Any]) -> list[str]:
+    """TrainConfig fields as ``python -m fsaavn_jax.train`` flags: {"num_envs": 16} -> ["--num-envs", "16"]."""
+    out = []
+    for k, v in fields.items():
+        out += [f"--{k.replace('_', '-')}", str(v)]
+    return out
+
+
 def unique_rows(protocol: Protocol, tables) -> list[Row]:
     """The rows of ``tables`` with the ones they share listed once, in first-seen order."""
     seen: dict[str, Row] = {}

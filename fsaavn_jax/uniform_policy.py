@@ -11,13 +11,13 @@ same fixed episode set as every trained row (docs/evaluation.md).
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 
 import jax
 import jax.numpy as jnp
 
 from fsaavn_jax.checkpoint import Checkpointer
+from fsaavn_jax.run_files import write_json
 
 
 def zero_actor_head(params):
@@ -50,8 +50,7 @@ def write_uniform_policy_run(run_dir: str, config) -> str:
     ts = runner.train_state
     runner = runner.replace(train_state=ts.replace(params=zero_actor_head(ts.params)))
     os.makedirs(run_dir, exist_ok=True)
-    with open(os.path.join(run_dir, "config.json"), "w") as fh:
-        json.dump(dataclasses.asdict(config), fh, indent=2)
+    write_json(os.path.join(run_dir, "config.json"), dataclasses.asdict(config))  # atomic, as train's
     ckpt = Checkpointer(run_dir, keep=1)
     try:
         ckpt.save(0, runner)

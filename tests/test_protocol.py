@@ -57,10 +57,7 @@ def test_every_row_of_every_protocol_is_a_valid_training_command(name):
     rows = protocols.unique_rows(p, protocols.TABLES)
     assert len({r.key for r in rows}) == len(rows)
     for r in rows:
-        flags = []
-        for k, v in p.train_config(r).items():
-            flags += [f"--{k.replace('_', '-')}", str(v)]
-        cfg = resolve(parse_args(flags))
+        cfg = resolve(parse_args(protocols.as_flags(p.train_config(r))))
         assert (cfg.fusion, cfg.encoder, cfg.modality, cfg.hearing, cfg.split) == (
             r.fusion, r.encoder, r.modality, r.hearing, r.split)
         assert cfg.num_seeds == p.seeds
