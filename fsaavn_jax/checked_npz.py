@@ -12,12 +12,12 @@ class with a message that names the file.
 from __future__ import annotations
 
 import hashlib
-import os
-import uuid
 import zipfile
 from pathlib import Path
 
 import numpy as np
+
+from fsaavn_jax.run_files import atomic_write
 
 CHECKSUM_KEY = "meta.checksum"
 
@@ -40,19 +40,7 @@ def write_checked_npz(path, arrays: dict[str, np.ndarray]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = dict(arrays)
     payload[CHECKSUM_KEY] = np.asarray(checksum(payload))
-    # A unique name in the same directory (so the rename stays on one file system); "xb" creates it
-    # with the user's umask, unlike mkstemp's 0600.
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
-    try:
-        with open(tmp, "xb") as f:
-            np.savez(f, **payload)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, lambda f: np.savez(f, **payload), binary=True)
     return path
 
 

@@ -43,13 +43,17 @@ def _fsync_dir(directory: str) -> None:
         os.close(fd)
 
 
-def atomic_write_text(path: str, text: str) -> None:
-    """Replace ``path`` by a file holding ``text``, atomically (see the module docstring)."""
+def atomic_write(path, write, binary: bool = False) -> None:
+    """Replace ``path`` by the file that ``write(fh)`` fills, atomically: a unique temporary file
+    in the same directory (so the rename stays on one file system; "x" creates it with the user's
+    umask, unlike mkstemp's 0600), fsynced, renamed over ``path``, the directory fsynced; a failure
+    removes the temporary file and leaves ``path`` as it was."""
+    path = os.fspath(path)
     directory = os.path.dirname(os.path.abspath(path))
     tmp = os.path.join(directory, f".{os.path.basename(path)}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
     try:
-        with open(tmp, "x", encoding="utf-8", newline="") as fh:
-            fh.write(text)
+        with (open(tmp, "xb") if binary else open(tmp, "x", encoding="utf-8", newline="")) as fh:
+            write(fh)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -58,6 +62,11 @@ def atomic_write_text(path: str, text: str) -> None:
             os.unlink(tmp)
         raise
     _fsync_dir(directory)
+
+
+def atomic_write_text(path: str, text: str) -> None:
+    """Replace ``path`` by a file holding ``text``, atomically (see the module docstring)."""
+    atomic_write(path, lambda fh: fh.write(text))
 
 
 def write_json(path: str, obj) -> None:
