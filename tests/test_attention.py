@@ -149,12 +149,27 @@ def test_policy_uniformity_picks_the_fusion_and_refuses_what_has_no_attention():
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
 
 
+def _untrained_run(config) -> str:
+    """A run directory of ``config`` (resolved) holding config.json and the checkpoint of update 0."""
+    from fsaavn_jax.checkpoint import Checkpointer
+    from fsaavn_jax.ppo import make_train
+    from fsaavn_jax.train import build
+
+    run_dir = os.path.join(config.out, config.name)
+    os.makedirs(run_dir)
+    with open(os.path.join(run_dir, "config.json"), "w") as fh:
+        json.dump(dataclasses.asdict(config), fh)
+    env, env_params, policy, ppo, _ = build(config)
+    ckpt = Checkpointer(run_dir)
+    ckpt.save(0, make_train(ppo, env, env_params, policy).init(jax.random.PRNGKey(0)))
+    ckpt.close()
+    return run_dir
+
+
 @pytest.mark.slow  # builds an env, a trainer and rollouts for each reading: about a minute on 2 cores
 def test_script_at_init_and_on_a_run(tmp_path):
     import attention_uniformity as script
-    from fsaavn_jax.checkpoint import Checkpointer
-    from fsaavn_jax.ppo import make_train
-    from fsaavn_jax.train import TrainConfig, build, resolve
+    from fsaavn_jax.train import TrainConfig, resolve
 
     out = tmp_path / "init.json"
     script.main(["--scenes", "builtin", "--image-size", "36", "--hidden-size", "16", "--num-envs", "2",
@@ -167,14 +182,7 @@ def test_script_at_init_and_on_a_run(tmp_path):
     # An untrained tiny-preset run directory (config.json and the checkpoint of update 0), fsa4.
     config = resolve(TrainConfig(preset="tiny", out=str(tmp_path), name="fsa4", num_envs=2, num_steps=4,
                                  num_updates=1, modality="blind", fusion="fsa4"))
-    run_dir = os.path.join(config.out, config.name)
-    os.makedirs(run_dir)
-    with open(os.path.join(run_dir, "config.json"), "w") as fh:
-        json.dump(dataclasses.asdict(config), fh)
-    env, env_params, policy, ppo, _ = build(config)
-    ckpt = Checkpointer(run_dir)
-    ckpt.save(0, make_train(ppo, env, env_params, policy).init(jax.random.PRNGKey(0)))
-    ckpt.close()
+    run_dir = _untrained_run(config)
     out = tmp_path / "run.json"
     script.main(["--run", run_dir, "--num-envs", "2", "--num-steps", "3", "--json", str(out)])
     got = json.loads(out.read_text())
@@ -183,12 +191,5 @@ def test_script_at_init_and_on_a_run(tmp_path):
     assert got["setup"]["update"] == 0
     with pytest.raises(SystemExit):  # concat has no attention
         config = dataclasses.replace(config, name="concat", fusion="concat")
-        concat_dir = os.path.join(config.out, config.name)
-        os.makedirs(concat_dir)
-        with open(os.path.join(concat_dir, "config.json"), "w") as fh:
-            json.dump(dataclasses.asdict(config), fh)
-        env, env_params, policy, ppo, _ = build(config)
-        ckpt = Checkpointer(concat_dir)
-        ckpt.save(0, make_train(ppo, env, env_params, policy).init(jax.random.PRNGKey(0)))
-        ckpt.close()
+        concat_dir = _untrained_run(config)
         script.main(["--run", concat_dir, "--num-envs", "2", "--num-steps", "3"])
