@@ -83,7 +83,9 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool) -> None
     seeds = 1 if row.random else proto.seeds
     trials = proto.trials * (proto.seeds if row.random else 1)
     for i in range(seeds):
+        # Every row is evaluated on the exact per-step render, whatever audio it trained on.
         report = evaluate_run(run_path, split="test", episodes=proto.episodes, trials=trials, seed_index=i,
+                              audio="render",
                               out_dir=os.path.join(run_path, "eval", f"test-seed{i}"), progress=progress,
                               command=f"python experiments/paper_tables.py --protocol {proto.name}")
         with open(os.path.join(out, f"eval-s{report['train_seed']}.json"), "w") as fh:

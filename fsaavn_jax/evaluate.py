@@ -595,8 +595,12 @@ def eval_dir_name(split: str, update: int, greedy: bool) -> str:
 def evaluate_run(run_dir: str, split: str = "test", episodes: int = DEFAULT_EPISODES, trials: int = DEFAULT_TRIALS,
                  update: int | None = None, greedy: bool = False, seed: int = 0, seed_index: int = 0,
                  batch_size: int | None = None, render: int = 0, out_dir: str | None = None, progress: bool = True,
-                 command: str | None = None) -> dict:
-    """Evaluate a run and write every output (see the module docstring); returns eval.json's dict."""
+                 command: str | None = None, audio: str | None = None) -> dict:
+    """Evaluate a run and write every output (see the module docstring); returns eval.json's dict.
+
+    ``audio`` ("render" or "table") overrides the run's ``--audio`` for procedural scenes: a run
+    trained on precomputed tables can be evaluated on the exact per-step render (the table's
+    values up to its quantisation, docs/audio.md), without building the test scenes' tables."""
     from fsaavn_jax.agents import METHOD_NAMES
     from fsaavn_jax.train import build_env, load_run
 
@@ -604,6 +608,10 @@ def evaluate_run(run_dir: str, split: str = "test", episodes: int = DEFAULT_EPIS
         raise ValueError(f"--split must be one of {SCENE_SPLITS}, got {split!r}")
     loaded = load_run(run_dir, update)
     config = loaded.config
+    if audio is not None:
+        if audio not in ("render", "table"):
+            raise ValueError(f"--audio must be render or table, got {audio!r}")
+        config = dataclasses.replace(config, audio=audio)
     if not 0 <= seed_index < config.num_seeds:
         raise ValueError(f"{run_dir} trained {config.num_seeds} seed(s); --seed-index {seed_index} is out of range")
     env, env_params, where, scene_objects = build_env(config, split, with_scenes=True)
@@ -643,7 +651,7 @@ def evaluate_run(run_dir: str, split: str = "test", episodes: int = DEFAULT_EPIS
         "run": os.path.abspath(run_dir), "run_name": os.path.basename(os.path.normpath(run_dir)),
         "checkpoint_update": loaded.update, "train_seed": loaded.seeds[seed_index], "seed_index": seed_index,
         "model": model, "env": config.env, "preset": config.preset, "scene_split": split, "sound_split": sound_split,
-        "scenes": scenes, "sounds": sounds, "where": where,
+        "scenes": scenes, "sounds": sounds, "where": where, "audio": getattr(config, "audio", "render"),
         "max_steps": int(env_params.max_steps), "p_move": float(env_params.p_move),
         "policy_actions": "greedy" if greedy else "sample",
         "episode_set": {**eset.spec, "file": "episode_set.npz", "fingerprint": eset.fingerprint()},
@@ -857,6 +865,8 @@ def parse_args(argv=None):
                     f"default: {RENDERED_AUDIO_SLOTS} with rendered audio, {WIDE_SLOTS} otherwise)")
     ap.add_argument("--render", type=int, default=0, metavar="N", help="trajectory plots and GIFs of N episodes")
     ap.add_argument("--out", default=None, help="output directory (default: RUN/eval/<split>-u<update>-<mode>)")
+    ap.add_argument("--audio", default=None, choices=("render", "table"), help="audio source of procedural scenes "
+                    "(default: the run's --audio); render evaluates a table-trained run on the exact render")
     ap.add_argument("--metrics", default="table1", choices=("table1", "all"),
                     help="--compare: SPLT, SSPLT, SRT as Table 1 (default), or all eight and CMHM's DSPL, DSNA")
     ap.add_argument("--latex", action="store_true", help="--compare: print LaTeX instead of Markdown")
@@ -897,7 +907,8 @@ def _main(argv):
     command = "python -m fsaavn_jax.evaluate " + " ".join(sys.argv[1:] if argv is None else argv)
     evaluate_run(args.run, split=args.split, episodes=args.episodes, trials=args.trials, update=args.update,
                  greedy=args.greedy, seed=args.seed, seed_index=args.seed_index, batch_size=args.batch_size,
-                 render=args.render, out_dir=args.out, progress=not args.no_progress, command=command)
+                 render=args.render, out_dir=args.out, progress=not args.no_progress, command=command,
+                 audio=args.audio)
 
 
 if __name__ == "__main__":

@@ -62,6 +62,7 @@ class Row:
     encoder: str = "cnn"
     modality: str = "depth"
     hearing: str = "binaural"
+    audio: str = "render"  # training audio of procedural scenes: the per-step render or precomputed tables
     random: bool = False  # the uniform random policy: nothing is trained
 
     @property
@@ -70,7 +71,8 @@ class Row:
         if self.random:
             return f"{self.env}-{self.split}-random"
         deaf = "-deaf" if self.hearing == "deaf" else ""
-        return f"{self.env}-{self.split}-{self.fusion}-{self.encoder}-{self.modality}{deaf}"
+        table = "-table" if self.audio == "table" else ""
+        return f"{self.env}-{self.split}-{self.fusion}-{self.encoder}-{self.modality}{deaf}{table}"
 
     @property
     def label(self) -> str:
@@ -82,12 +84,14 @@ class Row:
         what += f", {self.modality}"
         if self.hearing == "deaf":
             what += ", audio zeroed (vision only)"
+        if self.audio == "table":
+            what += ", trained on audio tables"
         return what
 
     def train_flags(self) -> dict[str, Any]:
         """The TrainConfig fields this row sets (the protocol sets the schedule)."""
         return dict(env=self.env, split=self.split, fusion=self.fusion, encoder=self.encoder,
-                    modality=self.modality, hearing=self.hearing)
+                    modality=self.modality, hearing=self.hearing, audio=self.audio)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,6 +110,9 @@ class Protocol:
         ``--dry-run`` turns into wall-clock; where it was measured is in docs/results.md.
       expected_eval_steps_per_s: the same for evaluation.
       controls: which of ``CONTROLS`` the controls table has.
+      table_audio: the (table, sound split) columns whose trained rows train on precomputed audio
+        tables (``--audio table``) instead of the per-step render; every row is evaluated on the
+        render. Only for splits of few sounds (a table holds every sound of the split).
     """
 
     name: str
@@ -119,6 +126,7 @@ class Protocol:
     expected_steps_per_s: float = 150.0
     expected_eval_steps_per_s: float = 300.0
     controls: tuple[str, ...] = CONTROLS
+    table_audio: frozenset = frozenset()
 
     def rows(self, table: str) -> list[Row]:
         """The rows of ``table`` in every (family, split) column of this protocol, table order."""
@@ -127,12 +135,14 @@ class Protocol:
         out = []
         for env in self.envs:
             for split in self.splits.get(table, ()):
+                audio = "table" if (table, split) in self.table_audio else "render"
                 if table == "table1":
-                    out += [Row(env, split, fusion=f) for f in TABLE1_FUSIONS + TABLE1_READINGS]
+                    out += [Row(env, split, fusion=f, audio=audio) for f in TABLE1_FUSIONS + TABLE1_READINGS]
                 elif table == "table2":
-                    out += [Row(env, split, fusion=f, modality=m) for m in TABLE2_MODALITIES for f in TABLE2_FUSIONS]
+                    out += [Row(env, split, fusion=f, modality=m, audio=audio)
+                            for m in TABLE2_MODALITIES for f in TABLE2_FUSIONS]
                 elif table == "table3":
-                    out += [Row(env, split, fusion="concat", encoder=e) for e in TABLE3_ENCODERS]
+                    out += [Row(env, split, fusion="concat", encoder=e, audio=audio) for e in TABLE3_ENCODERS]
                 else:
                     control = {"fsaavn": Row(env, split, fusion="fsa"), "random": Row(env, split, random=True),
                                "blind": Row(env, split, fusion="fsa", modality="blind"),
@@ -195,12 +205,15 @@ _CPU = Protocol(
     name="cpu",
     train=dict(preset="paper", scenes="procedural", num_envs=16, num_steps=150, image_size=64, hidden_size=512,
                lr=2.5e-4, update_epochs=4, num_minibatches=4, max_episode_steps=500,
-               total_steps=CPU_STEPS_PER_SEED, updates_per_chunk=2, checkpoint_every=10),
+               total_steps=CPU_STEPS_PER_SEED, updates_per_chunk=2, checkpoint_every=10, table_dtype="float16"),
     seeds=3, episodes=200, trials=1, envs=("replica",),
     splits={"table1": ("telephone", "unheard"), "table2": ("telephone",), "table3": ("telephone",),
             "controls": ("telephone",)},
     expected_steps_per_s=175.0,  # the probe's first minutes with the machine to itself: 177-187
-    expected_eval_steps_per_s=60.0,  # the probe's test evaluation, 100 episodes, machine shared: 62
+    expected_eval_steps_per_s=250.0,  # the first row's evaluation (16 slots, rendered audio): 262-307
+    # The Telephone columns of Tables 1-3 train on float16 tables (docs/results.md, "Audio tables"):
+    # the controls, trained on the render, keep the FSAAVN row that measures what the tables change.
+    table_audio=frozenset({("table1", "telephone"), ("table2", "telephone"), ("table3", "telephone")}),
 )
 
 # Smoke: the smallest schedule that still trains, evaluates on unseen test scenes and tabulates.

@@ -129,8 +129,11 @@ class TrainConfig:
     hearing: str = _field("binaural", "audio input: binaural, or deaf (the spectrogram is all zeros: the vision-only "
                           "control of docs/results.md)", choices=("binaural", "deaf"))
     audio: str = _field("render", "audio source of procedural scenes: render (the spectrogram rendered at every "
-                        "step) or table (precomputed uint8 tables, built once and cached: faster steps, "
-                        "N^2 x 36 kB per scene and sound at 44.1 kHz; docs/audio.md)", choices=("render", "table"))
+                        "step) or table (precomputed tables, built once and cached: faster steps, "
+                        "N^2 x 36 kB per scene and sound at 44.1 kHz in uint8; docs/audio.md)", choices=("render", "table"))
+    table_dtype: str = _field("uint8", "storage of --audio table: uint8 (error <= scale/2 + max/2048, 1 byte a value) "
+                              "or float16 (error <= max/2048, 2 bytes) or float32 (exact, 4 bytes)",
+                              choices=("uint8", "float16", "float32"))
     reward: str = _field("soundspaces", "reward: soundspaces (distance-difference shaping, Table 4: 1.0 per metre), "
                          "cmhm (the same form at CMHM's 0.25 per metre) or paper (section 4: +0.25 per "
                          "approaching step; exploitable by turning in place, docs/training.md)",
@@ -295,7 +298,8 @@ def build_env(config: TrainConfig, scene_split: str = "train", sound_subset: str
         if config.audio == "table":  # issue 14: precomputed spectrograms (audio/procedural_table.py)
             from fsaavn_jax.audio.procedural_table import procedural_host_table
 
-            audio = procedural_host_table(procedural, bank, config.split, sound_subset, progress=True)
+            audio = procedural_host_table(procedural, bank, config.split, sound_subset, progress=True,
+                                          dtype=getattr(config, "table_dtype", "uint8"))
         else:
             audio = procedural_tap_bank(procedural, bank, config.split, sound_subset)
         where = (f"{int(bank.scene_mask.sum())} procedural {config.env} {scene_split} scenes, "

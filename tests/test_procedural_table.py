@@ -12,7 +12,7 @@ import pytest
 
 from fsaavn_jax import config_check, train
 from fsaavn_jax.audio import procedural_table as pt
-from fsaavn_jax.audio.spectrogram_table import NUM_HEADINGS, SpectrogramTable
+from fsaavn_jax.audio.spectrogram_table import NUM_HEADINGS, SpectrogramTable, build_scene_table
 from fsaavn_jax.audio.tap_bank import procedural_tap_bank, split_clips
 from fsaavn_jax.cli_errors import UsageError
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
@@ -74,6 +74,27 @@ def test_every_table_entry_is_the_tapbank_render(small, dtype):
     np.testing.assert_array_equal(a[0], got[int(idx[4][0]), int(idx[1][0]), int(idx[2][0]), int(idx[3][0])])
 
 
+def test_table_matches_one_built_from_independent_numpy_rirs(small):
+    """The builder renders with the TapBank; the independent path convolves each clip with the
+    pair's numpy + scipy RIR (``soundspaces._procedural_rir_fn``) in ``build_scene_table``."""
+    ps, _, taps, render, root = small
+    n, t = ps.scene.num_nodes, taps.num_samples
+    rir = ss._procedural_rir_fn(ps, t)
+
+    def rows(r):
+        return np.stack([np.stack([rir(r, h, s).T for s in range(n)]) for h in range(NUM_HEADINGS)])
+
+    _, clips = split_clips(SPLIT, SUBSET, ps.scene.sample_rate)
+    ref, ref_scale = build_scene_table(rows, n, clips[:3], ps.scene.sample_rate, dtype="float32")
+    got, scale = pt.render_scene_table(taps, n, dtype="float32", batch=12)
+    assert got.shape == (taps.num_sounds, n, NUM_HEADINGS, n, *render.shape[-3:])
+    np.testing.assert_array_equal(scale, np.ones(taps.num_sounds, np.float32))
+    np.testing.assert_array_equal(got, render)  # the builder is the render, entry for entry
+    top = float(ref[:3].max())
+    np.testing.assert_allclose(got[:3], ref * ref_scale[:, None, None, None, None, None, None], atol=1e-4 * top,
+                               rtol=0)
+
+
 def test_env_served_by_the_table_sees_what_the_render_gives(small):
     ps, bank, taps, render, root = small
     host = pt.procedural_host_table([ps], bank, SPLIT, SUBSET, cache_dir=root / "uint8")
@@ -113,18 +134,18 @@ def test_cache_is_reused_and_rebuilt_when_an_input_changes(small, tmp_path, monk
     files = sorted(tmp_path.rglob("*.npz"))
     assert len(files) == 1
 
-    real_build = pt.build_scene_table
+    real_build = pt.render_scene_table
 
     def no_build(*args, **kw):
         raise AssertionError("the cached table should have been read")
 
-    monkeypatch.setattr(pt, "build_scene_table", no_build)
+    monkeypatch.setattr(pt, "render_scene_table", no_build)
     again = pt.BuildReport()
     b = pt.scene_table(ps, clips, names, cache_dir=tmp_path, report=again)
     assert (again.built, again.cache_hits) == (0, 1)
     np.testing.assert_array_equal(a.values, b.values)
     np.testing.assert_array_equal(a.scale, b.scale)
-    monkeypatch.setattr(pt, "build_scene_table", real_build)
+    monkeypatch.setattr(pt, "render_scene_table", real_build)
 
     # Another clip under the same name, another scene (a different piece of the same plan),
     # another dtype: each is a new key, built and written beside the first.

@@ -58,8 +58,8 @@ def test_every_row_of_every_protocol_is_a_valid_training_command(name):
     assert len({r.key for r in rows}) == len(rows)
     for r in rows:
         cfg = resolve(parse_args(protocols.as_flags(p.train_config(r))))
-        assert (cfg.fusion, cfg.encoder, cfg.modality, cfg.hearing, cfg.split) == (
-            r.fusion, r.encoder, r.modality, r.hearing, r.split)
+        assert (cfg.fusion, cfg.encoder, cfg.modality, cfg.hearing, cfg.split, cfg.audio) == (
+            r.fusion, r.encoder, r.modality, r.hearing, r.split, r.audio)
         assert cfg.num_seeds == p.seeds
         if not r.random:
             assert cfg.num_updates * cfg.num_envs * cfg.num_steps == p.env_steps(r)
@@ -69,7 +69,14 @@ def test_tables_share_rows_and_the_cpu_protocol_covers_the_issue():
     p = protocols.get("cpu")
     t1 = {r.key for r in p.rows("table1")}
     t2 = {r.key for r in p.rows("table2")}
-    assert "replica-telephone-fsa-cnn-depth" in t1 & t2  # trained once for both tables
+    assert "replica-telephone-fsa-cnn-depth-table" in t1 & t2  # trained once for both tables
+    # Tables 1-3's Telephone rows train on float16 audio tables; the many-sound unheard columns and
+    # the controls on the render, so the controls' FSAAVN row measures what the tables change.
+    assert all(r.audio == "table" for t in ("table1", "table2", "table3") for r in p.rows(t) if r.split == "telephone")
+    assert all(r.audio == "render" for r in p.rows("table1") if r.split == "unheard")
+    assert all(r.audio == "render" for r in p.rows("controls"))
+    assert "replica-telephone-fsa-cnn-depth" in {r.key for r in p.rows("controls")}
+    assert p.train["table_dtype"] == "float16"
     assert {r.split for r in p.rows("table1")} == {"telephone", "unheard"}
     assert {r.encoder for r in p.rows("table3")} == {"cnn", "vit-v", "capsule-v"}
     assert all(r.fusion == "concat" for r in p.rows("table3"))

@@ -3,16 +3,16 @@
 The env renders the binaural spectrogram of a procedural scene at every step (``tap_bank.TapBank``:
 2 rfft + 2 irfft of 92,160 points and the STFT, about 4 ms per observation on a 2-core CPU), while
 SoundSpaces serves precomputed spectrograms. This module gives procedural scenes the same: for
-every (receiver, heading, source) and every sound of the split's subset, the exact spectrogram,
-built once by ``spectrogram_table.build_scene_table`` from the scene's exact binaural RIRs
-(``soundspaces._procedural_rir_fn``: the sparse taps of ``audio.acoustics`` plus the room tail, the
-head-shadow low pass applied by scipy's IIR filter), and cached on disk with the SoundSpaces tables'
-format (``write_table`` / ``read_table``).
+every (receiver, heading, source) and every sound of the split's subset, the spectrogram the env
+would render, built once by ``render_scene_table`` (the TapBank's own render, batched over a
+receiver's (heading, source) pairs) and cached on disk with the SoundSpaces tables' format
+(``write_table`` / ``read_table``).
 
-Exactness: the table holds what the TapBank renders up to the render's own 1e-4 agreement with
-scipy + librosa (``tests/test_tap_bank.py``) and the storage's quantisation (uint8: ``scale/2 +
-max/2048``, the table is accumulated in float16; float16: ``max/2048``; float32: none);
-``tests/test_procedural_table.py`` checks every entry against the TapBank's render.
+Exactness: the table holds what the TapBank renders up to the storage's quantisation (uint8:
+``scale/2 + max/2048``, the table is accumulated in float16; float16: ``max/2048``; float32: none);
+``tests/test_procedural_table.py`` checks every entry against the TapBank's render, and against a
+table built the independent way (``spectrogram_table.build_scene_table`` over the numpy + scipy
+RIRs of ``soundspaces._procedural_rir_fn``, the TapBank's 1e-4 reference).
 
 Memory: ``N^2 * 4 * 65 * F * 2`` values per scene per sound (F = 69 at 44.1 kHz, 26 at 16 kHz):
 35,880 bytes per (receiver, source) pair in uint8 at 44.1 kHz. ``estimate`` gives the figure before
@@ -47,7 +47,7 @@ import numpy as np
 from flax import struct
 
 from fsaavn_jax.audio import acoustics, head, spectrogram
-from fsaavn_jax.audio.acoustics import DEFAULT_TAPS
+from fsaavn_jax.audio.acoustics import DEFAULT_TAPS, scene_acoustics
 from fsaavn_jax.audio.spectrogram import spectrogram_shape
 from fsaavn_jax.audio.spectrogram_table import (
     DTYPES,
@@ -56,11 +56,11 @@ from fsaavn_jax.audio.spectrogram_table import (
     SceneTable,
     SpectrogramTable,
     TableCacheError,
-    build_scene_table,
+    quantize,
     read_table,
     write_table,
 )
-from fsaavn_jax.audio.tap_bank import split_clips
+from fsaavn_jax.audio.tap_bank import TapBank, split_clips
 from fsaavn_jax.cli_errors import UsageError
 
 CACHE_SUBDIR = f"procedural-spectrograms-v{TABLE_VERSION}"
@@ -98,7 +98,7 @@ def estimate(num_nodes: Sequence[int], num_sounds: int, sample_rate: int, dtype:
     sizes = [int(n) for n in num_nodes]
     big = max(sizes)
     one = table_bytes(big, num_sounds, sample_rate, dtype)
-    # build_scene_table accumulates in float16 (float32 for float32 tables), then quantises each
+    # render_scene_table accumulates in float16 (float32 for float32 tables), then quantises each
     # sound and stacks them: the work buffer plus two copies of the result at the peak.
     work = table_bytes(big, num_sounds, sample_rate, "float32" if dtype == "float32" else "float16")
     return TableEstimate(resident=sum(table_bytes(n, num_sounds, sample_rate, dtype) for n in sizes),
@@ -135,14 +135,14 @@ def check_memory(est: TableEstimate, need_build: bool, log=print) -> None:
 # ---------------------------------------------------------------------------------------- cache
 def _code_digest() -> str:
     """SHA-256 of the source the values are computed by: the acoustic model, the head, the
-    spectrogram and the RIR function. The acoustic model has no version number, so any edit to it
-    rebuilds the tables rather than serving stale values (a comment edit costs a rebuild too)."""
-    from fsaavn_jax.scenes import soundspaces
-
+    spectrogram, the TapBank class (its render) and the builder. The acoustic model has no version
+    number, so any edit to them rebuilds the tables rather than serving stale values (a comment edit
+    costs a rebuild too); edits elsewhere in ``tap_bank`` or in this module do not."""
     h = hashlib.sha256()
     for module in (acoustics, head, spectrogram):
         h.update(Path(module.__file__).read_bytes())
-    h.update(inspect.getsource(soundspaces._procedural_rir_fn).encode())
+    for obj in (TapBank, _BUILDER):
+        h.update(inspect.getsource(obj).encode())
     return h.hexdigest()
 
 
@@ -175,21 +175,49 @@ class BuildReport:
     build_seconds: float = 0.0
 
 
-def _rir_rows(ps, num_samples: int):
-    """rows(r) -> f32[4, N, 2, T]: every (heading, source) binaural RIR at receiver r."""
-    from fsaavn_jax.scenes.soundspaces import _procedural_rir_fn
+def render_scene_table(taps, num_nodes: int, *, scene_idx: int = 0, dtype: str = "uint8", batch: int = 64,
+                       progress: bool = False, desc: str = "spectrograms") -> tuple[np.ndarray, np.ndarray]:
+    """Every spectrogram of one scene slot of a ``TapBank``, rendered by the TapBank itself.
 
-    rir = _procedural_rir_fn(ps, num_samples)
-    n = ps.scene.num_nodes
+    Returns (values [M, N, 4, N, 65, F, 2] of ``dtype``, scale f32[M]); decode as ``values * scale``.
+    The entries are the env's own render (``TapBank.spectrogram``, the exact one), so a table run
+    sees the observations of a render run up to the storage's quantisation. Why the TapBank and not
+    a numpy RIR per entry: the RIR (about 10 ms each) was the larger part of the build; the
+    batched render costs a few ms per spectrogram (docs/audio.md, "Build time"). ``batch``
+    (heading, source) pairs are rendered per compiled call, one shape for every call.
+    """
+    m, n = taps.num_sounds, int(num_nodes)
+    bins, frames, ears = spectrogram_shape(taps.num_samples)
+    pairs = NUM_HEADINGS * n
+    heading, source = (a.astype(np.int32) for a in np.divmod(np.arange(pairs), n))
+    # Padded to a multiple of ``batch`` with pair 0 (rendered and dropped).
+    pad = -pairs % batch
+    heading, source = np.pad(heading, (0, pad)), np.pad(source, (0, pad))
+    render = jax.jit(jax.vmap(lambda bank, r, h, s, snd: bank.spectrogram(scene_idx, r, h, s, snd),
+                              in_axes=(None, None, 0, 0, None)))
+    work_dtype = np.float32 if dtype == "float32" else np.float16  # as build_scene_table accumulates
+    out = np.zeros((m, n, NUM_HEADINGS, n, bins, frames, ears), work_dtype)
+    rows = range(n)
+    if progress:
+        from tqdm import tqdm
 
-    def rows(r):
-        out = np.empty((NUM_HEADINGS, n, 2, num_samples), np.float32)
-        for h in range(NUM_HEADINGS):
-            for s in range(n):
-                out[h, s] = rir(r, h, s).T
-        return out
+        rows = tqdm(rows, desc=desc, unit="receiver")
+    for r in rows:
+        for j in range(m):
+            row = np.concatenate([np.asarray(render(taps, np.int32(r), jnp.asarray(heading[i:i + batch]),
+                                                    jnp.asarray(source[i:i + batch]), np.int32(j)))
+                                  for i in range(0, pairs + pad, batch)])[:pairs]
+            out[j, r] = row.reshape(NUM_HEADINGS, n, bins, frames, ears)
+    values, scales = [], []
+    for j in range(m):
+        q, sc = quantize(out[j], dtype)
+        values.append(q)
+        scales.append(sc)
+    del out
+    return np.stack(values), np.asarray(scales, np.float32)
 
-    return rows
+
+_BUILDER = render_scene_table  # what the cache key hashes (tests replace the module attribute)
 
 
 def scene_table(ps, clips: np.ndarray, sound_names: Sequence[str], *, dtype: str = "uint8", cache_dir=None,
@@ -216,8 +244,10 @@ def scene_table(ps, clips: np.ndarray, sound_names: Sequence[str], *, dtype: str
     if todo:
         n = ps.scene.num_nodes
         t0 = time.perf_counter()
-        values, scales = build_scene_table(_rir_rows(ps, clips.shape[1]), n, clips[todo], ps.scene.sample_rate,
-                                           dtype=dtype, progress=progress, desc=f"{ps.scene.name} spectrograms")
+        taps = TapBank.stack([scene_acoustics(ps.plan, ps.scene)], clips[todo],
+                             [sound_names[j] for j in todo])
+        values, scales = render_scene_table(taps, n, dtype=dtype, progress=progress,
+                                            desc=f"{ps.scene.name} spectrograms")
         report.build_seconds += time.perf_counter() - t0
         report.built += len(todo)
         report.spectrograms += len(todo) * n * NUM_HEADINGS * n
