@@ -40,29 +40,44 @@ from fsaavn_jax.envs import MEASUREMENTS, AVNavEnv, EnvState
 from fsaavn_jax.models.policy import ActorCritic, PolicyConfig, apply_in_chunks, init_policy
 
 
+def _flag(default, help: str, preset: bool = False):
+    """A ``PPOConfig`` field that is also a ``python -m fsaavn_jax.train`` flag (``runs.TrainConfig``):
+    its default and its help are the flag's; with ``preset`` the flag's default is ``None``, "the
+    preset decides" (``runs.PRESETS``)."""
+    return dataclasses.field(default=default, metadata={"help": help, "preset": preset})
+
+
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyper-parameters (Table 4 of the paper by default)."""
+    """PPO hyper-parameters (Table 4 of the paper by default).
 
-    num_envs: int = 5
-    num_steps: int = 150
-    num_updates: int = 40_000
-    update_epochs: int = 4
-    num_minibatches: int = 1
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_eps: float = 0.1
-    vf_coef: float = 0.5
-    ent_coef: float = 0.02
-    lr: float = 2.5e-4
-    adam_eps: float = 1e-5
-    max_grad_norm: float = 0.5
-    anneal_lr: bool = False
-    anneal_clip: bool = False
+    The owner of the PPO fields: every field with a ``help`` is a flag of the trainer with this
+    default and help (``FLAGS``; ``runs.TrainConfig`` declares where each sits among the flags
+    and ``runs.ppo_config`` reads them back), and ``Hyperparams.from_config`` reads the traced
+    ones from here.
+    """
+
+    num_envs: int = _flag(5, "parallel environments (paper: 5 replica, 10 mp3d)", preset=True)
+    num_steps: int = _flag(150, "rollout length per update (paper: 150)", preset=True)
+    num_updates: int = _flag(40_000, "PPO updates (paper: 40,000 replica, 60,000 mp3d)", preset=True)
+    update_epochs: int = _flag(4, "PPO epochs per update")
+    num_minibatches: int = _flag(1, "minibatches per epoch (whole environment sequences)")
+    gamma: float = _flag(0.99, "discount")
+    gae_lambda: float = _flag(0.95, "GAE lambda (the paper's tau)")
+    clip_eps: float = _flag(0.1, "PPO clip range")
+    vf_coef: float = _flag(0.5, "value loss coefficient")
+    ent_coef: float = _flag(0.02, "entropy coefficient")
+    lr: float = _flag(2.5e-4, "Adam learning rate (paper: 2.5e-4)", preset=True)
+    adam_eps: float = 1e-5  # not a flag
+    max_grad_norm: float = _flag(0.5, "global gradient-norm clip")
+    anneal_lr: bool = _flag(False, "linear learning-rate decay (off in Table 4)")
+    anneal_clip: bool = _flag(False, "linear clip decay (off in Table 4)")
     # Not a hyper-parameter: the PPO loss runs the encoders over chunks of this many samples,
     # recomputing their activations in the backward pass (0: all at once). Same values, less
     # memory, one more forward pass of the encoders (models.policy.apply_in_chunks).
-    encoder_chunk: int = 0
+    encoder_chunk: int = _flag(0, "run the encoders of the PPO loss over chunks of this many samples, recomputing "
+                               "their activations in the backward pass: less memory (e.g. for ViT encoders), one "
+                               "more forward pass; 0: the whole minibatch at once")
 
     def __post_init__(self):
         if self.encoder_chunk and (self.num_envs // self.num_minibatches * self.num_steps) % self.encoder_chunk:
@@ -73,6 +88,10 @@ class PPOConfig:
                 f"num_envs ({self.num_envs}) must be divisible by num_minibatches ({self.num_minibatches}): "
                 "minibatches hold whole environment sequences"
             )
+
+
+# The PPOConfig fields that are trainer flags, in PPOConfig's order.
+FLAGS = tuple(f.name for f in dataclasses.fields(PPOConfig) if "help" in f.metadata)
 
 
 @struct.dataclass
@@ -99,10 +118,15 @@ class Hyperparams:
 
     @classmethod
     def from_config(cls, ppo: "PPOConfig", env_params) -> "Hyperparams":
+        """Each traced value from its owner: ``ppo`` (a ``PPOConfig`` field) or ``env_params``."""
         f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-        return cls(lr=f(ppo.lr), ent_coef=f(ppo.ent_coef), vf_coef=f(ppo.vf_coef), clip_eps=f(ppo.clip_eps),
-                   gamma=f(ppo.gamma), gae_lambda=f(ppo.gae_lambda), p_move=f(env_params.p_move),
-                   distance_reward_scale=f(env_params.distance_reward_scale))
+        return cls(**{name: f(getattr(ppo if name in _PPO_FIELDS else env_params, name)) for name in TRACED})
+
+
+_PPO_FIELDS = frozenset(f.name for f in dataclasses.fields(PPOConfig))
+# The values a sweep may vary inside one program (``sweep.FLOAT_FIELDS``): Hyperparams' f32
+# fields, in their order (the runner state's and the checkpoints' layout).
+TRACED = tuple(f.name for f in dataclasses.fields(Hyperparams) if f.name != "fusion_index")
 
 
 class Transition(NamedTuple):

@@ -42,14 +42,16 @@ import jax
 import jax.numpy as jnp
 
 from fsaavn_jax.models.fusion import FUSIONS
+from fsaavn_jax.ppo import TRACED
 from fsaavn_jax.run_files import RunFileError, read_json, write_json
 from fsaavn_jax.models.policy import embed_in_switch, extract_from_switch, switch_residue
 
 SWEEP_FILE = "sweep.json"
 SWEEP_VERSION = 1
 
-# The TrainConfig fields a sweep may vary inside one program, and how their values parse.
-FLOAT_FIELDS = ("lr", "ent_coef", "vf_coef", "clip_eps", "gamma", "gae_lambda", "p_move", "distance_reward_scale")
+# The TrainConfig fields a sweep may vary inside one program, and how their values parse: the
+# traced hyper-parameters (``ppo.Hyperparams``) as floats, and the fusion (``models.fusion.FUSIONS``).
+FLOAT_FIELDS = TRACED
 SWEEPABLE = FLOAT_FIELDS + ("fusion",)
 
 
