@@ -33,6 +33,7 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
 from fsaavn_jax.envs import AVNavEnv, EnvConfig, sample_draws
+from fsaavn_jax.envs.avnav import MODALITIES
 from fsaavn_jax.envs.reference import ReferenceEnv
 from fsaavn_jax.scenes import SceneBank, builtin_scenes
 
@@ -108,7 +109,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=5, help="timed repeats; the median is printed")
     ap.add_argument("--twin-steps", type=int, default=3000, help="steps timed per twin repeat")
     ap.add_argument("--family", default="replica", choices=["replica", "mp3d"], help="built-in scene family")
-    ap.add_argument("--modality", default="depth", choices=["depth", "rgb", "rgbd", "blind"], help="observation set")
+    ap.add_argument("--modality", default="depth", choices=MODALITIES, help="observation set")
     ap.add_argument("--image-size", type=int, default=128, help="side of the egocentric views")
     ap.add_argument("--host-devices", type=int, default=1, help="CPU devices to shard the envs over (cores)")
     ap.add_argument("--modes", nargs="+", default=["observed", "dynamics"], choices=["observed", "dynamics"],

@@ -86,11 +86,18 @@ def _value_problem(field: str, value) -> str | None:
     return None
 
 
+def _visual_kind(encoder: str) -> str:
+    """The kind of the visual encoder of ``--encoder`` (cnn, vit or capsule: ``PolicyConfig.visual_kind``)."""
+    from fsaavn_jax.models.policy import PolicyConfig
+
+    return PolicyConfig(encoder=encoder).visual_kind
+
+
 def _min_image_size(encoder: str) -> int:
     """The smallest square view the visual encoder accepts (SoundSpaces' visual CNN: 36 px)."""
     from fsaavn_jax.models.encoders import cnn_output_hw, visual_cnn_layers
 
-    if encoder in ("vit-v", "vit"):
+    if _visual_kind(encoder) == "vit":
         return 16  # one 16x16 patch
     for size in range(1, 4096):
         try:
@@ -119,7 +126,7 @@ def _cross_problems(c) -> list[tuple[str, str]]:
         if samples % c.encoder_chunk:
             out.append(("encoder_chunk", f"must divide a minibatch's {samples} samples (--num-steps x --num-envs / "
                                          f"--num-minibatches), got {c.encoder_chunk}"))
-    if c.modality != "blind" and c.encoder in ("cnn", "vit-v", "vit") and c.image_size is not None:
+    if c.modality != "blind" and _visual_kind(c.encoder) in ("cnn", "vit") and c.image_size is not None:
         low = _min_image_size(c.encoder)
         if c.image_size < low:
             out.append(("image_size", f"must be at least {low} for the {c.encoder} visual encoder, got {c.image_size}"))

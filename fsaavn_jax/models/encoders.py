@@ -57,6 +57,8 @@ import jax.numpy as jnp
 import flax.linen as nn
 from jax import lax
 
+from fsaavn_jax.envs.avnav import MODALITIES  # the observation sets the env serves (their owner)
+
 # What SoundSpaces' layer_init actually draws: kaiming_normal_(w, a=sqrt(2)) -> var = (2/3)/fan_in.
 from .initializers import soundspaces_kaiming
 
@@ -437,9 +439,7 @@ def make_audio_cnn(height: int = 65, width: int = 69, impl: str = "auto", out_fe
 
 
 # ---------------------------------------------------------------------------------------------
-# Observation -> encoder input
-
-MODALITIES = ("depth", "rgb", "rgbd", "blind")
+# Observation -> encoder input (MODALITIES: envs.avnav's)
 
 
 def _field(obs: Any, key: str) -> jax.Array:
