@@ -5,7 +5,7 @@ A trained run (its own fusion, which must be an attention fusion: fsa, fsa2, fsa
     python experiments/attention_uniformity.py --run RUN_DIR [--update U] [--seed-index I]
         [--scene-split train|val|test] [--num-envs 4] [--num-steps 64] [--greedy] [--json OUT]
 
-restores the checkpoint (``train.load_run``; newest unless ``--update``), plays ``--num-envs``
+restores the checkpoint (``runs.load_run``; newest unless ``--update``), plays ``--num-envs``
 environments for ``--num-steps`` steps with the policy (``analysis.impact.rollout``, sampled
 actions unless ``--greedy``) in the run's own environment on ``--scene-split`` (default the
 training scenes; the sounds follow the run's sound split, as in ``fsaavn_jax.evaluate``), runs
@@ -45,8 +45,10 @@ import jax.numpy as jnp
 
 from fsaavn_jax.analysis.attention import policy_uniformity, summary, token_count
 from fsaavn_jax.analysis.impact import rollout
+from fsaavn_jax.envs.avnav import MODALITIES
 from fsaavn_jax.models.fusion import ATTENTION_FUSIONS
 from fsaavn_jax.models.policy import ActorCritic, init_policy
+from fsaavn_jax.scenes.sets import ENVS
 from fsaavn_jax.sweep import is_sweep_dir
 
 _rollout = jax.jit(rollout, static_argnames=("policy", "env", "num_envs", "num_steps", "greedy"))
@@ -64,14 +66,14 @@ def parse_args(argv=None):
     ap.add_argument("--preset", default="paper", choices=("paper", "smoke", "tiny"),
                     help="train.py preset whose sizes (and, for tiny, text-map room) to use without --run "
                          "(default: paper, 128 px views and 512-wide encoders)")
-    ap.add_argument("--env", default="replica", choices=("replica", "mp3d"), help="without --run")
+    ap.add_argument("--env", default="replica", choices=ENVS, help="without --run")
     ap.add_argument("--scenes", default="procedural", choices=("procedural", "builtin", "soundspaces"),
                     help="scene source without --run (as train.py's --scenes)")
     ap.add_argument("--data-dir", help="SoundSpaces data root for --scenes soundspaces")
     ap.add_argument("--num-scenes", type=int, default=1, help="scenes to load without --run")
     ap.add_argument("--image-size", type=int, help="view side without --run (default: the preset's; paper: 128)")
     ap.add_argument("--hidden-size", type=int, help="encoder width without --run (default: the preset's; paper: 512)")
-    ap.add_argument("--modality", default="depth", choices=("depth", "rgb", "rgbd", "blind"), help="without --run")
+    ap.add_argument("--modality", default="depth", choices=MODALITIES, help="without --run")
     ap.add_argument("--seed", type=int, default=0, help="initialisation and rollout seed")
     ap.add_argument("--num-envs", type=int, default=4, help="environments in the rollout")
     ap.add_argument("--num-steps", type=int, default=64, help="steps of the rollout")
@@ -141,12 +143,12 @@ def print_table(rows: list[dict]) -> None:
 
 def main(argv=None):
     args = parse_args(argv)
-    from fsaavn_jax import train  # after parsing: --help stays fast
+    from fsaavn_jax import runs  # after parsing: --help stays fast
 
     t0 = time.time()
     rows = []
     if args.run is not None:
-        run = train.load_run(args.run, args.update)
+        run = runs.load_run(args.run, args.update)
         policy, params = run.policy, run.params(args.seed_index)
         fusion = policy.config.fusion
         if fusion not in ATTENTION_FUSIONS:
@@ -154,22 +156,22 @@ def main(argv=None):
                      f"{', '.join(ATTENTION_FUSIONS)}")
         env, env_params = run.env, run.env_params
         if args.scene_split != "train":
-            env, env_params, _ = train.build_env(run.config, args.scene_split)
+            env, env_params, _ = runs.build_env(run.config, args.scene_split)
         obs = None if args.features != "rollout" else collect(policy, params, env, env_params, args)
         setup = dict(run=os.path.abspath(args.run), update=run.update, seed=run.seeds[args.seed_index],
                      scene_split=args.scene_split, config=dict(vars(run.config)))
         readings = [(fusion, policy, params)]
     else:
-        config = train.resolve(train.TrainConfig(
+        config = runs.resolve(runs.TrainConfig(
             preset=args.preset, env=args.env, scenes=args.scenes, data_dir=args.data_dir, num_scenes=args.num_scenes,
             image_size=args.image_size, hidden_size=args.hidden_size, modality=args.modality, seed=args.seed,
             name="attention-uniformity"))
-        env, env_params, where = train.build_env(config)
+        env, env_params, where = runs.build_env(config)
         print(f"scenes: {where}", file=sys.stderr)
         key = jax.random.PRNGKey(args.seed)
         readings = []
         for f in args.fusions:
-            policy = train.make_policy(env, config, fusion=f)
+            policy = runs.make_policy(env, config, fusion=f)
             readings.append((f, policy, init_policy(policy, key)["params"]))
         obs = None
         if args.features == "rollout":  # one rollout, with the first reading's policy, for all

@@ -3,7 +3,7 @@
     python experiments/build_audio_tables.py --protocol cpu            # build what is missing
     python experiments/build_audio_tables.py --protocol cpu --dry-run  # which tables, build nothing
 
-A table row builds its training scenes' tables on first use anyway (``train.build_env``); building
+A table row builds its training scenes' tables on first use anyway (``runs.build_env``); building
 them beforehand, in its own process, keeps that cost out of the first row's training time and lets
 it run beside other work. The tables are built exactly as training builds them (the same
 ``build_env`` call on the protocol's train flags), so training finds them in the cache
@@ -41,7 +41,8 @@ def main(argv=None) -> int:
     if not configs:
         print(f"protocol {proto.name}: no row trains on audio tables")
         return 0
-    from fsaavn_jax.train import build_env, parse_args
+    from fsaavn_jax.runs import build_env
+    from fsaavn_jax.train import parse_args
 
     for (env, split, dtype), cfg in configs.items():
         print(f"{env} / {split} / {dtype}: the training scenes' tables", file=sys.stderr)

@@ -35,10 +35,11 @@ import time
 import numpy as np
 
 from fsaavn_jax.metrics import METRIC_NAMES
+from fsaavn_jax.protocol import TABLE1_FUSIONS as FUSIONS  # fsa, concat, emul, em
+from fsaavn_jax.runs import PRESETS
 from fsaavn_jax.sweep import variant_dir_name
 from fsaavn_jax.train import parse_args, run
 
-FUSIONS = ("fsa", "concat", "emul", "em")
 LABELS = {"fsa": "FSAAVN (FSA)", "concat": "SoundSpaces (Concat)", "emul": "SoundSpaces-EMul", "em": "SoundSpaces-EM"}
 
 
@@ -69,7 +70,7 @@ def table(results: dict[str, dict[str, list[float]]]) -> str:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--preset", default="smoke", choices=["paper", "smoke", "tiny"], help="training preset")
+    ap.add_argument("--preset", default="smoke", choices=tuple(PRESETS), help="training preset")
     ap.add_argument("--seeds", type=int, default=2, help="seeds per fusion, vmapped together")
     ap.add_argument("--fusions", nargs="+", default=list(FUSIONS), choices=FUSIONS, help="fusions to run")
     ap.add_argument("--out", default="runs/table1", help="directory for the run directories")

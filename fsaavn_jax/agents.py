@@ -7,7 +7,7 @@
   200 cells on both datasets, 3 x 3 action map).
 
 Both baselines train with SoundSpaces' reward and ``distance_reward_scale`` 0.25, as their train
-yamls (``train.resolve`` fills that default; docs/baselines.md).
+yamls (``runs.resolve`` fills that default; docs/baselines.md).
 
 The waypoint agents' env is :class:`WaypointAgentEnv`, ``WaypointEnv`` seen through the interface
 that ``ppo.py``, ``train.py`` and ``evaluate.py`` use for ``AVNavEnv``: ``reset``/``step`` as

@@ -602,7 +602,7 @@ def evaluate_run(run_dir: str, split: str = "test", episodes: int = DEFAULT_EPIS
     trained on precomputed tables can be evaluated on the exact per-step render (the table's
     values up to its quantisation, docs/audio.md), without building the test scenes' tables."""
     from fsaavn_jax.agents import METHOD_NAMES
-    from fsaavn_jax.train import build_env, load_run
+    from fsaavn_jax.runs import build_env, load_run
 
     if split not in SCENE_SPLITS:
         raise ValueError(f"--split must be one of {SCENE_SPLITS}, got {split!r}")

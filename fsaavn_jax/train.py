@@ -46,12 +46,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import os
 import shutil
 import sys
 import time
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -59,24 +57,26 @@ import numpy as np
 from tensorboardX import SummaryWriter
 from tqdm import tqdm
 
-from fsaavn_jax import agents, config_check
-from fsaavn_jax.agents import AGENTS
+from fsaavn_jax import config_check
 from fsaavn_jax.checkpoint import CheckpointError, Checkpointer
 from fsaavn_jax.cli_errors import ErrorParser, UsageError, run_cli
 from fsaavn_jax.memory import check_memory, estimate
-from fsaavn_jax.run_files import MetricsLog, read_json, write_json
+from fsaavn_jax.run_files import MetricsLog, write_json
 from fsaavn_jax.signals import Interrupted, StopSignals
-from fsaavn_jax.envs import MEASUREMENTS, AVNavEnv, EnvConfig
+from fsaavn_jax.envs import MEASUREMENTS, AVNavEnv
 from fsaavn_jax.metrics import METRIC_NAMES, compute_metrics
-from fsaavn_jax.models.fusion import FUSIONS
-from fsaavn_jax.models.policy import ActorCritic
-from fsaavn_jax.ppo import Hyperparams, PPOConfig, make_train, policy_config_for, shard_runner
-from fsaavn_jax.audio.tap_bank import procedural_tap_bank
-from fsaavn_jax.scenes import SceneBank, builtin_scenes, from_ascii
-from fsaavn_jax.scenes.sets import load_procedural
-from fsaavn_jax.scenes.soundspaces import load_soundspaces
+from fsaavn_jax.ppo import make_train, shard_runner
+from fsaavn_jax.runs import (  # the run API (fsaavn_jax.runs); TrainConfig stays importable from here
+    CONFIG_FIELDS,
+    TrainConfig,
+    build_env,
+    hyperparams,
+    make_policy,
+    ppo_config,
+    read_config,
+    resolve,
+)
 from fsaavn_jax.sweep import (
-    FLOAT_FIELDS,
     Members,
     grid_variants,
     is_sweep_dir,
@@ -86,347 +86,7 @@ from fsaavn_jax.sweep import (
     write_sweep,
 )
 
-
-# The distance-difference rewards and their default scale per metre gained: Table 4 gives 1.0;
-# CMHM trains with 0.25 (its train config's distance reward scale; agents.py owns both values).
-# Both are EnvConfig's "soundspaces" form.
-REWARD_SCALES = {"soundspaces": agents.DISTANCE_REWARD_SCALE["fsaavn"], "cmhm": agents.DISTANCE_REWARD_SCALE["cmhm"]}
-
-
-def _field(default, help: str, **kw):
-    return dataclasses.field(default=default, metadata={"help": help, **kw})
-
-
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """One training run. ``None`` means "the preset decides"."""
-
-    preset: str = _field("paper", "paper (Table 4), smoke (about a minute on a CPU), tiny (learns in minutes)",
-                         choices=("paper", "smoke", "tiny"))
-    agent: str = _field("fsaavn", "what to train (agents.py): fsaavn (the paper's step-level actor-critic of --fusion "
-                        "and --encoder), avwan (AV-WaN: maps, waypoint actions, 0.25 distance reward) or cmhm (CMHM: "
-                        "audio autoencoder, waypoint actions, 0.25 distance reward); docs/baselines.md",
-                        choices=AGENTS)
-    env: str = _field("replica", "scene family: replica (0.5 m grid, 44.1 kHz) or mp3d (1 m grid, 16 kHz)",
-                      choices=("replica", "mp3d"))
-    scenes: str = _field("auto", "scene source: auto (SoundSpaces data when --data-dir or $SOUNDSPACES_DATA holds "
-                         "it, else procedural), soundspaces, procedural, or builtin (the small text maps)",
-                         choices=("auto", "soundspaces", "procedural", "builtin"))
-    data_dir: str | None = _field(None, "SoundSpaces data root (holding metadata/, binaural_rirs/, ...) for --scenes "
-                                  "soundspaces or auto (default: $SOUNDSPACES_DATA)")
-    num_scenes: int | None = _field(None, "use only the first N training scenes (default: the whole split)")
-    split: str = _field("telephone", "sound split (paper section 5): telephone (one sound everywhere), heard (all "
-                        "102 sounds in train, val and test) or unheard (disjoint 73/11/18 train/val/test sounds)",
-                        choices=("telephone", "heard", "unheard"))
-    fusion: str | None = _field(None, "audio-visual fusion (models.fusion.FUSIONS; docs/fusion.md): fsa (Eq. 1, "
-                                "literal), concat (SoundSpaces), emul, em, fsa2/fsa4/fsa8 (2/4/8 tokens), fsa-cat "
-                                "((+) as concat); default: fsa with the cnn encoders, concat with a ViT or capsule "
-                                "encoder (the paper's Table 3 compares the encoders under Concat)",
-                                choices=FUSIONS)
-    encoder: str = _field("cnn", "encoders: cnn, vit-v, vit, capsule-v, capsule",
-                          choices=("cnn", "vit-v", "vit", "capsule-v", "capsule"))
-    modality: str = _field("depth", "visual input: depth, rgb, rgbd, blind", choices=("depth", "rgb", "rgbd", "blind"))
-    hearing: str = _field("binaural", "audio input: binaural, or deaf (the spectrogram is all zeros: the vision-only "
-                          "control of docs/results.md)", choices=("binaural", "deaf"))
-    audio: str = _field("render", "audio source of procedural scenes: render (the spectrogram rendered at every "
-                        "step) or table (precomputed tables, built once and cached: faster steps, "
-                        "N^2 x 36 kB per scene and sound at 44.1 kHz in uint8; docs/audio.md)", choices=("render", "table"))
-    table_dtype: str = _field("uint8", "storage of --audio table: uint8 (error <= scale/2 + max/2048, 1 byte a value) "
-                              "or float16 (error <= max/2048, 2 bytes) or float32 (exact, 4 bytes)",
-                              choices=("uint8", "float16", "float32"))
-    reward: str = _field("soundspaces", "reward: soundspaces (distance-difference shaping, Table 4: 1.0 per metre), "
-                         "cmhm (the same form at CMHM's 0.25 per metre) or paper (section 4: +0.25 per "
-                         "approaching step; exploitable by turning in place, docs/training.md)",
-                         choices=("soundspaces", "cmhm", "paper"))
-    num_envs: int | None = _field(None, "parallel environments (paper: 5 replica, 10 mp3d)")
-    num_steps: int | None = _field(None, "rollout length per update (paper: 150)")
-    num_updates: int | None = _field(None, "PPO updates (paper: 40,000 replica, 60,000 mp3d)")
-    total_steps: int | None = _field(None, "env steps in total; overrides num_updates when given")
-    update_epochs: int = _field(4, "PPO epochs per update")
-    num_minibatches: int = _field(1, "minibatches per epoch (whole environment sequences)")
-    lr: float | None = _field(None, "Adam learning rate (paper: 2.5e-4)")
-    ent_coef: float = _field(0.02, "entropy coefficient")
-    clip_eps: float = _field(0.1, "PPO clip range")
-    vf_coef: float = _field(0.5, "value loss coefficient")
-    max_grad_norm: float = _field(0.5, "global gradient-norm clip")
-    gamma: float = _field(0.99, "discount")
-    gae_lambda: float = _field(0.95, "GAE lambda (the paper's tau)")
-    anneal_lr: bool = _field(False, "linear learning-rate decay (off in Table 4)")
-    anneal_clip: bool = _field(False, "linear clip decay (off in Table 4)")
-    encoder_chunk: int = _field(0, "run the encoders of the PPO loss over chunks of this many samples, recomputing "
-                                "their activations in the backward pass: less memory (e.g. for ViT encoders), one "
-                                "more forward pass; 0: the whole minibatch at once")
-    image_size: int | None = _field(None, "side of the egocentric views (paper: 128)")
-    vit_weights: str | None = _field(None, "local ViT-Ti/16 224px .npz (vit_jax naming, never downloaded) that "
-                                     "initialises every ViT encoder: the visual one of --encoder vit-v, both of "
-                                     "--encoder vit (the paper's pretrained ViT rows); default: trained from scratch")
-    hidden_size: int | None = _field(None, "GRU and encoder width (paper: 512)")
-    p_move: float = _field(0.3, "probability that the target moves after a non-STOP action")
-    distance_reward_scale: float | None = _field(None, "reward per metre of geodesic distance gained (the soundspaces "
-                                                 "and cmhm rewards; unused by the paper reward); default: 1.0 "
-                                                 "soundspaces, 0.25 cmhm")
-    max_episode_steps: int | None = _field(None, "episode length limit (paper: 500)")
-    updates_per_chunk: int | None = _field(None, "updates per compiled call; the host logs between calls")
-    checkpoint_every: int | None = _field(None, "save a checkpoint every this many updates (and at the end)")
-    keep_checkpoints: int = _field(3, "how many recent checkpoints to keep")
-    resume: str | None = _field(None, "continue the run in this directory from its newest checkpoint, "
-                                "with its saved config (other flags are ignored, except --num-updates to extend it)")
-    seed: int = _field(0, "random seed (of the first seed when --num-seeds > 1)")
-    num_seeds: int = _field(1, "seeds seed, seed+1, ... trained together, vmapped in one program",
-                            aliases=("--seeds",))
-    sweep: tuple[str, ...] = _field((), "FIELD=V1,V2,...: train every combination of the values given (repeat the "
-                                    "flag for more fields), --num-seeds seeds each, in one program; one run "
-                                    "directory per variant under the run directory, listed in its sweep.json. "
-                                    f"Fields: {', '.join(FLOAT_FIELDS)}, fusion", repeat=True,
-                                    metavar="FIELD=V1,V2,...")
-    out: str = _field("runs", "directory under which the run directory is created")
-    name: str | None = _field(None, "run directory name (default: <env>-<fusion>-<modality>-s<seed>-<time>, "
-                              "<env>-sweep-<fields>-<modality>-s<seed>-<time> for a sweep)")
-
-    def __post_init__(self):
-        # From the CLI and from config.json the flags come as a list; keep the config hashable.
-        object.__setattr__(self, "sweep", tuple(self.sweep or ()))
-
-
-CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(TrainConfig))
-
-PRESETS: dict[str, dict[str, Any]] = {
-    "paper": dict(num_steps=150, lr=2.5e-4, image_size=128, hidden_size=512, max_episode_steps=500,
-                  updates_per_chunk=10, checkpoint_every=500),
-    "smoke": dict(num_envs=4, num_steps=16, num_updates=8, lr=2.5e-4, image_size=64, hidden_size=64,
-                  max_episode_steps=100, updates_per_chunk=2, checkpoint_every=4, num_scenes=2),
-    "tiny": dict(num_envs=16, num_steps=32, num_updates=160, lr=1e-3, image_size=64, hidden_size=64,
-                 max_episode_steps=60, updates_per_chunk=10, checkpoint_every=40),
-}
-PAPER_ENVS = {"replica": 5, "mp3d": 10}
-PAPER_UPDATES = {"replica": 40_000, "mp3d": 60_000}
-
-# The tiny preset's room: small enough that a policy learns to catch the target in minutes.
-TINY_ROOM = """
-#######
-#.....#
-#.....#
-#.....#
-#######
-"""
-
-
-def resolve(config: TrainConfig) -> TrainConfig:
-    """Fill every ``None`` field from the preset (and the paper's per-env values)."""
-    fill = dict(PRESETS[config.preset])
-    if config.preset == "paper":
-        fill.update(num_envs=PAPER_ENVS[config.env], num_updates=PAPER_UPDATES[config.env])
-    values = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
-    if values["agent"] in agents.WAYPOINT_AGENTS and values["distance_reward_scale"] is None:
-        values["distance_reward_scale"] = agents.DISTANCE_REWARD_SCALE[values["agent"]]  # their train yamls' 0.25
-    for k, v in fill.items():
-        if values[k] is None:
-            values[k] = v
-    if values["fusion"] is None:
-        values["fusion"] = "fsa" if values["encoder"] == "cnn" else "concat"
-    if values["distance_reward_scale"] is None:
-        values["distance_reward_scale"] = REWARD_SCALES.get(values["reward"], REWARD_SCALES["soundspaces"])
-    if values["total_steps"] is not None and values["num_envs"] > 0 and values["num_steps"] > 0:  # else refused
-        values["num_updates"] = max(1, math.ceil(values["total_steps"] / (values["num_envs"] * values["num_steps"])))
-    if values["name"] is None:
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        what = values["fusion"] if values["agent"] == "fsaavn" else values["agent"]
-        if config.sweep:
-            what = "sweep-" + "-".join(parse_sweep(config.sweep, CONFIG_FIELDS))
-        values["name"] = f"{values['env']}-{what}-{values['modality']}-s{values['seed']}-{stamp}"
-    return TrainConfig(**values)
-
-
-def build_env(config: TrainConfig, scene_split: str = "train", sound_subset: str | None = None,
-              with_scenes: bool = False):
-    """(env, env_params, a description of the scenes and sounds) for one (scene split, sound subset);
-    with ``with_scenes`` also the list of ``Scene`` objects in the bank's slot order (their names and
-    top-down maps, for plots).
-
-    ``sound_subset`` (train, val or test) picks the sounds of ``config.split`` that episodes draw
-    from; it defaults to ``scene_split``. Training uses ("train", "train"); evaluation on the test
-    scenes with unheard sounds uses ("test", "test").
-    """
-    sound_subset = sound_subset or scene_split
-    episodes = None  # a dataset's episodes (SoundSpaces); other sources draw their starts uniformly
-    if config.preset == "tiny":
-        rate = 44100 if config.env == "replica" else 16000
-        scenes = [from_ascii(TINY_ROOM, grid_size=1.0, name="tiny_room", sample_rate=rate,
-                             image_size=config.image_size)]
-        bank, audio, where = SceneBank.stack(scenes), None, "tiny_room (text map, placeholder views and audio)"
-    elif config.scenes == "builtin":
-        scenes = builtin_scenes(config.env, image_size=config.image_size)
-        bank, audio = SceneBank.stack(scenes), None
-        where = f"{len(scenes)} built-in text maps (placeholder views and audio)"
-    elif config.scenes == "soundspaces" or (config.scenes == "auto" and soundspaces_dir(config) is not None):
-        data_dir = soundspaces_dir(config)
-        if config.audio == "table":  # --scenes auto found data: config_check could not know
-            raise UsageError("--audio table applies to procedural scenes; SoundSpaces data is served from its own "
-                             "tables (use --audio render, the default, or --scenes procedural)")
-        if data_dir is None:
-            raise FileNotFoundError("--scenes soundspaces needs --data-dir PATH (or $SOUNDSPACES_DATA): the folder "
-                                    "holding metadata/, binaural_rirs/, scene_observations/, sounds/ and datasets/")
-        if sound_subset != scene_split:
-            raise ValueError("SoundSpaces episodes fix the sounds of each split: the sound subset must be the "
-                             f"scene split, got {sound_subset!r} for {scene_split!r}")
-        bank, audio, report = load_soundspaces(data_dir, config.env, scene_split, sound_split=config.split,
-                                               image_size=config.image_size, num_scenes=config.num_scenes,
-                                               progress=True)
-        scenes = report.scene_objects
-        missing = sum(report.missing_rir_pairs.values())
-        total = sum(a.total_pairs for a in report.audio.values())
-        if total and missing == total:  # every sound would be silence: nothing to navigate by
-            raise ValueError(f"{data_dir}: all {total} RIR pairs of the {config.env} {scene_split} scenes are missing "
-                             "(binaural_rirs/ holds none of them; see docs/soundspaces.md)")
-        for name, a in report.audio.items():
-            if a.total_pairs and a.missing_pairs == a.total_pairs:
-                print(f"warning: {data_dir}: scene {name} has none of its {a.total_pairs} RIR pairs (silent there)",
-                      file=sys.stderr)
-        # Resets play the split's own episodes (SoundSpaces' starts, goals and sounds), not uniform draws.
-        episodes = report.episode_table
-        where = (f"{int(bank.scene_mask.sum())} SoundSpaces {config.env} {scene_split} scenes from {data_dir}, "
-                 f"{audio.num_sounds} sound(s), {episodes.num_episodes} dataset episodes; RIR pairs missing "
-                 f"(masked): {missing}")
-    else:
-        if config.scenes == "auto":
-            print(f"fsaavn_jax: no SoundSpaces data (--data-dir or $SOUNDSPACES_DATA); using the procedural "
-                  f"{config.env} scenes", file=sys.stderr)
-        procedural = load_procedural(config.env, scene_split, image_size=config.image_size,
-                                     num_scenes=config.num_scenes, progress=True)
-        scenes = [p.scene for p in procedural]
-        bank = SceneBank.stack(scenes)
-        if config.audio == "table":  # issue 14: precomputed spectrograms (audio/procedural_table.py)
-            from fsaavn_jax.audio.procedural_table import procedural_host_table
-
-            audio = procedural_host_table(procedural, bank, config.split, sound_subset, progress=True,
-                                          dtype=getattr(config, "table_dtype", "uint8"))
-        else:
-            audio = procedural_tap_bank(procedural, bank, config.split, sound_subset)
-        where = (f"{int(bank.scene_mask.sum())} procedural {config.env} {scene_split} scenes, "
-                 f"{audio.num_sounds} {config.split}/{sound_subset} sound(s), "
-                 f"{'precomputed (table)' if config.audio == 'table' else 'rendered'} binaural audio")
-    if config.hearing == "deaf":
-        where += "; deaf: the agent's spectrogram is all zeros"
-    # "cmhm" is the soundspaces form at its own scale (resolve filled distance_reward_scale in).
-    form = "paper" if config.reward == "paper" else "soundspaces"
-    env = AVNavEnv(bank, EnvConfig(modality=config.modality, reward=form, hearing=config.hearing))
-    env_params = env.default_params.replace(max_steps=config.max_episode_steps, p_move=config.p_move,
-                                            distance_reward_scale=config.distance_reward_scale, audio=audio,
-                                            episodes=episodes)
-    env, env_params = agents.wrap_env(config.agent, config.env, env, env_params)  # a waypoint agent's wrapper
-    return (env, env_params, where, scenes) if with_scenes else (env, env_params, where)
-
-
-def soundspaces_dir(config: TrainConfig) -> str | None:
-    """The SoundSpaces data root to use: ``--data-dir``, else ``$SOUNDSPACES_DATA``, if it has metadata/."""
-    path = config.data_dir or os.environ.get("SOUNDSPACES_DATA")
-    if path is None:
-        return None
-    if config.scenes == "auto" and not os.path.isdir(os.path.join(path, "metadata")):
-        return None
-    return path
-
-
-def build(config: TrainConfig):
-    """(env, env_params, policy, ppo, a description of the scenes) for a resolved config."""
-    env, env_params, where = build_env(config)
-    return env, env_params, make_policy(env, config), ppo_config(config), where
-
-
-def make_policy(env: AVNavEnv, config: TrainConfig, **overrides) -> ActorCritic:
-    """The config's policy for ``env``'s observations; ``overrides`` replace PolicyConfig fields
-    (a sweep's switch: ``fusion="switch", fusions=(...)``); a waypoint agent's own network (agents.py)."""
-    if config.agent != "fsaavn":
-        return agents.make_network(config.agent, env, config.hidden_size)
-    kw = dict(fusion=config.fusion, encoder=config.encoder, hidden_size=config.hidden_size,
-              vit_weights=config.vit_weights)
-    return ActorCritic(policy_config_for(env, **{**kw, **overrides}))
-
-
-def ppo_config(config: TrainConfig) -> PPOConfig:
-    return PPOConfig(
-        num_envs=config.num_envs, num_steps=config.num_steps, num_updates=config.num_updates,
-        update_epochs=config.update_epochs, num_minibatches=config.num_minibatches, gamma=config.gamma,
-        gae_lambda=config.gae_lambda, clip_eps=config.clip_eps, vf_coef=config.vf_coef,
-        ent_coef=config.ent_coef, lr=config.lr, max_grad_norm=config.max_grad_norm,
-        anneal_lr=config.anneal_lr, anneal_clip=config.anneal_clip, encoder_chunk=config.encoder_chunk,
-    )
-
-
-def hyperparams(config: TrainConfig, env_params) -> Hyperparams:
-    """The traced hyper-parameters of a resolved config (what a sweep varies)."""
-    return Hyperparams.from_config(ppo_config(config), env_params.replace(
-        p_move=config.p_move, distance_reward_scale=config.distance_reward_scale))
-
-
-def read_config(run_dir: str) -> TrainConfig:
-    """The resolved ``TrainConfig`` a run saved in ``run_dir/config.json``.
-
-    Raises ``FileNotFoundError`` when there is none (naming the sweep's variants for a sweep's
-    root) and ``RunFileError`` naming the file when it is not JSON, has unknown fields, or holds
-    a value of the wrong type or out of range (``config_check``).
-    """
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.exists(path) and is_sweep_dir(run_dir):
-        dirs = [v["dir"] for v in read_sweep(run_dir)["variants"]]
-        raise FileNotFoundError(f"{run_dir} is a sweep, not a run directory: its variants' run directories are "
-                                f"{dirs} (listed in its sweep.json)")
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"{path} does not exist: {run_dir} is not a run directory")
-    return config_check.as_config(TrainConfig, read_json(path, "run config"), path)
-
-
-@dataclasses.dataclass(frozen=True)
-class LoadedRun:
-    """A trained run, restored: what evaluation and the analysis notebooks start from.
-
-    ``runner`` is the whole training state at checkpoint ``update`` (with a leading seed axis when
-    the run trained several seeds); ``params(i)`` gives seed i's network parameters.
-    """
-
-    run_dir: str
-    config: TrainConfig
-    env: AVNavEnv
-    env_params: Any
-    policy: ActorCritic
-    trainer: Any
-    runner: Any
-    update: int
-
-    @property
-    def seeds(self) -> list[int]:
-        return list(range(self.config.seed, self.config.seed + self.config.num_seeds))
-
-    def params(self, seed_index: int = 0):
-        p = self.runner.train_state.params
-        return p if self.config.num_seeds == 1 else jax.tree_util.tree_map(lambda x: x[seed_index], p)
-
-
-def load_run(run_dir: str, update: int | None = None) -> LoadedRun:
-    """Restore the checkpoint ``update`` (default: the newest) of the run in ``run_dir``.
-
-    Raises ``CheckpointError`` naming the run when it has no checkpoint (or not that one), or the
-    checkpoint's directory when it does not restore; nothing is created in ``run_dir``.
-    """
-    config = read_config(run_dir)
-    ckpt = Checkpointer(run_dir, keep=config.keep_checkpoints, create=False)
-    try:
-        if not ckpt.updates():
-            raise CheckpointError(f"{run_dir} has no checkpoint yet (no complete one under {ckpt.directory})")
-        update = ckpt.latest() if update is None else int(update)
-        if update not in ckpt.updates():
-            raise CheckpointError(f"{run_dir} has no checkpoint of update {update} (it has {ckpt.updates()})")
-        env, env_params, policy, ppo, _ = build(config)
-        trainer = make_train(ppo, env, env_params, policy)
-        init = trainer.init if config.num_seeds == 1 else jax.vmap(trainer.init)
-        key = jax.random.PRNGKey(config.seed)
-        if config.num_seeds > 1:
-            key = jax.vmap(jax.random.PRNGKey)(jnp.arange(config.seed, config.seed + config.num_seeds))
-        like = jax.eval_shape(init, key)
-        runner = ckpt.restore(like, update)
-    finally:
-        ckpt.close()
-    return LoadedRun(run_dir, config, env, env_params, policy, trainer, runner, int(update))
+__all__ = ["TrainConfig", "main", "parse_args", "run"]
 
 
 def parse_args(argv=None) -> TrainConfig:

@@ -38,7 +38,7 @@ def write_uniform_policy_run(run_dir: str, config) -> str:
       run_dir.
     """
     from fsaavn_jax.ppo import make_train
-    from fsaavn_jax.train import build, resolve
+    from fsaavn_jax.runs import build, resolve
 
     config = dataclasses.replace(resolve(config), num_seeds=1, out=os.path.dirname(run_dir) or ".",
                                  name=os.path.basename(run_dir))

@@ -14,7 +14,8 @@ from fsaavn_jax import agents
 from fsaavn_jax.envs.waypoint import WaypointState
 from fsaavn_jax.models.avwan import AVWaNPolicy
 from fsaavn_jax.models.cmhm import CMHMPolicy
-from fsaavn_jax.train import build_env, main, parse_args, resolve
+from fsaavn_jax.runs import build_env, resolve
+from fsaavn_jax.train import main, parse_args
 
 # Small runs: 2 environments x 8 macro steps, a narrow network, 64 px (the tiny preset's room).
 SMALL = ["--preset", "tiny", "--num-envs", "2", "--num-steps", "8", "--hidden-size", "32",

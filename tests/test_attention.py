@@ -153,7 +153,7 @@ def _untrained_run(config) -> str:
     """A run directory of ``config`` (resolved) holding config.json and the checkpoint of update 0."""
     from fsaavn_jax.checkpoint import Checkpointer
     from fsaavn_jax.ppo import make_train
-    from fsaavn_jax.train import build
+    from fsaavn_jax.runs import build
 
     run_dir = os.path.join(config.out, config.name)
     os.makedirs(run_dir)
@@ -169,7 +169,7 @@ def _untrained_run(config) -> str:
 @pytest.mark.slow  # builds an env, a trainer and rollouts for each reading: about a minute on 2 cores
 def test_script_at_init_and_on_a_run(tmp_path):
     import attention_uniformity as script
-    from fsaavn_jax.train import TrainConfig, resolve
+    from fsaavn_jax.runs import TrainConfig, resolve
 
     out = tmp_path / "init.json"
     script.main(["--scenes", "builtin", "--image-size", "36", "--hidden-size", "16", "--num-envs", "2",

@@ -25,7 +25,7 @@ import pytest
 from fsaavn_jax import evaluate as ev
 from fsaavn_jax.checkpoint import Checkpointer
 from fsaavn_jax.ppo import make_train
-from fsaavn_jax.train import TrainConfig, build, build_env, load_run, read_config, resolve
+from fsaavn_jax.runs import TrainConfig, build, build_env, load_run, read_config, resolve
 
 EPISODES, TRIALS, SLOTS = 12, 3, 8
 MAX_STEPS = 20

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fsaavn_jax import config_check, train
+from fsaavn_jax import config_check, runs, train
 from fsaavn_jax.audio import procedural_table as pt
 from fsaavn_jax.audio.spectrogram_table import NUM_HEADINGS, SpectrogramTable, build_scene_table
 from fsaavn_jax.audio.tap_bank import procedural_tap_bank, split_clips
@@ -186,7 +186,7 @@ def test_memory_estimate_and_refusal(small, monkeypatch):
 
 
 def _config(**kw):
-    return train.resolve(train.TrainConfig(**{"preset": "smoke", **kw}))
+    return runs.resolve(runs.TrainConfig(**{"preset": "smoke", **kw}))
 
 
 @pytest.mark.parametrize("kw, what", [(dict(preset="tiny"), "--preset tiny"),
@@ -202,9 +202,9 @@ def test_flag_is_refused_where_the_scenes_have_their_own_audio(kw, what):
 
 
 def test_flag_is_refused_when_auto_finds_soundspaces_data(monkeypatch):
-    monkeypatch.setattr(train, "soundspaces_dir", lambda config: "/some/soundspaces")
+    monkeypatch.setattr(runs, "soundspaces_dir", lambda config: "/some/soundspaces")
     with pytest.raises(UsageError, match="^--audio table applies to procedural scenes"):
-        train.build_env(_config(audio="table"))
+        runs.build_env(_config(audio="table"))
 
 
 def test_command_line_flag():

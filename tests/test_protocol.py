@@ -15,7 +15,8 @@ from fsaavn_jax import protocol as protocols
 from fsaavn_jax.metrics import METRIC_NAMES
 from fsaavn_jax.protocol import Row
 from fsaavn_jax.results import fmt_cell, is_complete, mean_ci, row_values, table_md
-from fsaavn_jax.train import parse_args, resolve
+from fsaavn_jax.runs import resolve
+from fsaavn_jax.train import parse_args
 
 
 def test_mean_ci_is_the_student_t_interval():
@@ -123,7 +124,7 @@ def test_table_cells_from_stored_evaluations(tmp_path):
 
 
 def test_uniform_policy_run_has_exactly_uniform_actions(tmp_path):
-    from fsaavn_jax.train import TrainConfig, load_run
+    from fsaavn_jax.runs import TrainConfig, load_run
     from fsaavn_jax.uniform_policy import write_uniform_policy_run
 
     run_dir = write_uniform_policy_run(str(tmp_path / "random"), TrainConfig(preset="tiny", num_updates=1))

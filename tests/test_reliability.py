@@ -11,6 +11,7 @@
 """
 
 import csv
+import dataclasses
 import json
 import os
 import signal
@@ -26,6 +27,7 @@ from fsaavn_jax import train as train_mod
 from fsaavn_jax.checkpoint import Checkpointer, CheckpointError
 from fsaavn_jax.cli_errors import UsageError
 from fsaavn_jax.run_files import MetricsLog, RunFileError, read_metrics
+from fsaavn_jax.runs import resolve
 from fsaavn_jax.train import CSV_FIELDS, main, parse_args, run
 
 TINY = ["--preset", "tiny", "--updates-per-chunk", "2", "--checkpoint-every", "2"]
@@ -177,7 +179,7 @@ def _fake_run(tmp_path, **changes):
     """A run directory with the tiny preset's config.json, edited."""
     run_dir = tmp_path / "run"
     run_dir.mkdir()
-    cfg = json.loads(json.dumps(train_mod.dataclasses.asdict(train_mod.resolve(parse_args(
+    cfg = json.loads(json.dumps(dataclasses.asdict(resolve(parse_args(
         [*TINY, "--out", str(tmp_path), "--name", "run"])))))
     cfg.update(changes)
     (run_dir / "config.json").write_text(json.dumps(cfg))
@@ -297,7 +299,7 @@ def test_garbled_metrics_name_file_and_line(tmp_path, content, message):
 
 # ------------------------------------------------------------------------------- checkpoints
 @jax.tree_util.register_dataclass
-@train_mod.dataclasses.dataclass
+@dataclasses.dataclass
 class _State:
     w: jax.Array
     update: jax.Array

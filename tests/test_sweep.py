@@ -21,7 +21,8 @@ from fsaavn_jax.models.policy import (
     switch_residue,
 )
 from fsaavn_jax.sweep import grid_variants, parse_sweep, variant_dir_name
-from fsaavn_jax.train import CONFIG_FIELDS, load_run, parse_args, run
+from fsaavn_jax.runs import CONFIG_FIELDS, load_run
+from fsaavn_jax.train import parse_args, run
 
 LRS = ("1e-4", "1e-3")
 
@@ -107,7 +108,7 @@ def test_sweep_refuses_resume_and_an_unused_reward_term(tmp_path):
 
 # ------------------------------------------------------------------------ hyper-parameter sweeps
 def test_lr_sweep_in_one_program_equals_separate_runs_and_writes_ordinary_run_dirs(lr_sweep, tmp_path):
-    from fsaavn_jax.train import hyperparams
+    from fsaavn_jax.runs import hyperparams
 
     root = lr_sweep
     singles = [run(_smoke(tmp_path, f"lr{lr}", "--num-updates", "2", "--lr", lr)) for lr in LRS]
@@ -327,7 +328,7 @@ def test_fusion_sweep_variant_dirs_load_as_their_standalone_network(tmp_path, mo
     """load_run of each variant directory of a fusion sweep rebuilds its standalone network, with
     the logits and values the switch policy gave with the program's (superset) state that was saved."""
     import fsaavn_jax.sweep as sweep_mod
-    from fsaavn_jax.train import build_env, make_policy
+    from fsaavn_jax.runs import build_env, make_policy
 
     saved = []
     real_split = sweep_mod.Members.split

@@ -1,6 +1,7 @@
 """The trainer's CLI and host loop: presets, flags, run directory, metrics.csv."""
 
 import csv
+import dataclasses
 import json
 import os
 
@@ -9,7 +10,8 @@ import pytest
 
 from fsaavn_jax.cli_errors import UsageError
 from fsaavn_jax.metrics import METRIC_NAMES
-from fsaavn_jax.train import TrainConfig, parse_args, resolve, run
+from fsaavn_jax.runs import resolve
+from fsaavn_jax.train import TrainConfig, parse_args, run
 
 
 def test_every_config_field_is_a_flag_with_help(capsys):
@@ -18,6 +20,46 @@ def test_every_config_field_is_a_flag_with_help(capsys):
     text = capsys.readouterr().out
     for name in TrainConfig.__dataclass_fields__:
         assert "--" + name.replace("_", "-") in text, name
+
+
+def test_the_ppo_flags_are_ppoconfigs_fields():
+    """TrainConfig's PPO fields take their default and help from ppo.PPOConfig, their owner (None
+    where the preset decides), and ppo_config reads every one of them back."""
+    from fsaavn_jax.envs import EnvParams
+    from fsaavn_jax.ppo import FLAGS, TRACED, PPOConfig
+    from fsaavn_jax.runs import ppo_config
+
+    train_fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    for f in dataclasses.fields(PPOConfig):
+        if f.name not in FLAGS:
+            assert f.name not in train_fields, f.name  # adam_eps: not a flag
+            continue
+        t, preset = train_fields[f.name], f.metadata["preset"]
+        assert t.metadata == {"help": f.metadata["help"]}, f.name
+        assert (t.type, t.default) == ((f"{f.type} | None", None) if preset else (f.type, f.default)), f.name
+    # The paper preset on Replica is Table 4, PPOConfig's defaults; flags reach PPOConfig.
+    assert ppo_config(resolve(TrainConfig())) == PPOConfig()
+    ppo = ppo_config(resolve(parse_args(["--gamma", "0.9", "--num-envs", "6", "--encoder-chunk", "150"])))
+    assert (ppo.gamma, ppo.num_envs, ppo.encoder_chunk, ppo.adam_eps) == (0.9, 6, 150, PPOConfig().adam_eps)
+    # What a sweep varies: flags whose values are PPOConfig's or the env's (p_move's default too).
+    env_fields = {f.name: f.default for f in dataclasses.fields(EnvParams)}
+    assert all(n in train_fields and (n in FLAGS or n in env_fields) for n in TRACED)
+    assert TrainConfig().p_move == env_fields["p_move"]
+
+
+def test_choices_are_their_owners_lists():
+    from fsaavn_jax.agents import AGENTS
+    from fsaavn_jax.audio.sounds import SPLITS
+    from fsaavn_jax.envs.avnav import HEARINGS, MODALITIES
+    from fsaavn_jax.models.fusion import FUSIONS
+    from fsaavn_jax.models.policy import ENCODERS
+    from fsaavn_jax.runs import PRESETS
+    from fsaavn_jax.scenes.sets import ENVS
+
+    choices = {f.name: f.metadata.get("choices") for f in dataclasses.fields(TrainConfig)}
+    assert choices["preset"] == tuple(PRESETS) and choices["agent"] is AGENTS and choices["env"] is ENVS
+    assert choices["split"] is SPLITS and choices["fusion"] is FUSIONS and choices["encoder"] is ENCODERS
+    assert choices["modality"] is MODALITIES and choices["hearing"] is HEARINGS
 
 
 def test_presets_and_overrides_resolve():
@@ -44,7 +86,7 @@ def test_the_encoder_decides_the_fusion_and_the_reward_its_scale():
     assert resolve(parse_args([])).distance_reward_scale == 1.0
     assert resolve(parse_args(["--reward", "cmhm"])).distance_reward_scale == 0.25
     assert resolve(parse_args(["--reward", "cmhm", "--distance-reward-scale", "0.5"])).distance_reward_scale == 0.5
-    from fsaavn_jax.train import build_env
+    from fsaavn_jax.runs import build_env
     env, params, _ = build_env(resolve(parse_args(["--preset", "tiny", "--reward", "cmhm"])))
     assert env.config.reward == "soundspaces" and float(params.distance_reward_scale) == 0.25
     env, _, _ = build_env(resolve(parse_args(["--preset", "tiny", "--reward", "paper"])))
@@ -175,7 +217,7 @@ def test_seeds_train_together_in_one_program(tmp_path):
 
 def test_build_env_serves_rendered_audio_of_the_sound_split():
     from fsaavn_jax.audio.sounds import split_sounds
-    from fsaavn_jax.train import build_env
+    from fsaavn_jax.runs import build_env
 
     cfg = resolve(parse_args(["--preset", "smoke", "--env", "mp3d", "--split", "unheard", "--image-size", "16"]))
     _, train_params, where = build_env(cfg)
@@ -230,6 +272,6 @@ def test_smoke_run_on_soundspaces_layout(tmp_path, capsys):
         assert rec["target_start_node"] == pos[tuple(np.round(ep["goals"][0]["position"], 4))]
         assert rec["start_heading"] == ss.heading_of_rotation(ss.rotation_of_quaternion(ep["start_rotation"]))
     with pytest.raises(FileNotFoundError, match="--data-dir"):
-        from fsaavn_jax.train import build_env
+        from fsaavn_jax.runs import build_env
 
         build_env(resolve(parse_args(["--preset", "smoke", "--scenes", "soundspaces"])))

@@ -252,7 +252,8 @@ def ensure_run(out: str, spec: DefaultRun = DefaultRun()) -> str:
     The notebooks call this when no run directory is given, so they work on a fresh machine; about
     a minute on a 2-core CPU with the defaults (most of it compiling the training program).
     """
-    from fsaavn_jax.train import TrainConfig, run
+    from fsaavn_jax.runs import TrainConfig
+    from fsaavn_jax.train import run
 
     run_dir = os.path.join(out, spec.name)
     if os.path.isdir(os.path.join(run_dir, "checkpoints")):
