@@ -211,6 +211,8 @@ def main():
     ap.add_argument("--max-nodes", type=int, default=None,
                     help="cut each procedural scene to its first K nodes (keeps the tables' build short)")
     ap.add_argument("--minibatches", type=int, default=1, help="PPO minibatches per epoch (cpu protocol: 4)")
+    ap.add_argument("--table-dtype", default="uint8", choices=["uint8", "float16", "float32"],
+                    help="storage of --audio table (cpu protocol: float16)")
     ap.add_argument("--estimate-only", action="store_true",
                     help="compile each configuration and print XLA's memory estimate, without running it")
     args = ap.parse_args()
@@ -245,7 +247,8 @@ def main():
         for kind in args.audio:
             t0 = time.perf_counter()
             sources[kind] = (procedural_tap_bank(scenes, bank, "telephone", "train") if kind == "render" else
-                             procedural_host_table(scenes, bank, "telephone", "train", progress=True))
+                             procedural_host_table(scenes, bank, "telephone", "train", progress=True,
+                                                   dtype=args.table_dtype))
             print(json.dumps({"bench": "audio_source", "audio": kind, "scenes": len(scenes),
                               "nodes": [p.scene.num_nodes for p in scenes], "seconds": round(time.perf_counter() - t0, 1),
                               "bytes": sources[kind].nbytes}), flush=True)
