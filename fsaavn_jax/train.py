@@ -50,6 +50,7 @@ import os
 import shutil
 import sys
 import time
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -384,149 +385,216 @@ def _run(config: TrainConfig, signals: StopSignals, memory_check: bool) -> str:
         raise
 
 
+@dataclasses.dataclass
+class _Training:
+    """What the steps of one training session share: the run directories it writes, their
+    checkpointers and logs once open, and the state of the last completed update, which an
+    interrupt saves."""
+
+    root: str
+    variants: list[_Variant]
+    sweep: bool
+    seeds: list[int]
+    ckpts: list[Checkpointer] = dataclasses.field(default_factory=list)
+    logs: list[_RunLog] = dataclasses.field(default_factory=list)
+    members: Members | None = None
+    runner: Any = None  # the state of the last completed update, once there is one
+    done_updates: int = 0
+    start_update: int = 0
+    saved_where: str = ""  # where the checkpoints are, for the message of a non-finite loss
+    bar: Any = None
+    t_start: float = 0.0
+
+    def save(self, update: int, state) -> None:
+        """A checkpoint of ``update`` in every run directory, each of its own part of ``state``."""
+        for ckpt, part in zip(self.ckpts, self.members.split(state)):
+            ckpt.save(update, part)
+
+    def who(self, m: int) -> str:
+        """Member ``m`` in messages: its seed, and its variant in a sweep."""
+        v, s = self.members.variant_seed(m)
+        return f"{self.variants[v].label} seed {self.seeds[s]}" if self.sweep else f"seed {self.seeds[s]}"
+
+    def close(self) -> None:
+        for log in self.logs:
+            log.close()
+        for ckpt in self.ckpts:
+            ckpt.close()
+
+
 def _train(config: TrainConfig, signals: StopSignals, memory_check: bool) -> str:
+    """The steps of a run: its directories, the program, the state it starts from, the loop."""
     root, variants, swept = _prepare(config)
     _check_variants_agree(variants, swept)
     config = variants[0].config  # every field the variants share
-    sweep = bool(swept)
-    seeds = list(range(config.seed, config.seed + config.num_seeds))
-    ckpts: list[Checkpointer] = []
-    logs: list[_RunLog] = []
-    runner = None  # the state of the last completed update, once there is one
-    done_updates = start_update = 0
-    saved_where = root
-
-    def save(update: int, state) -> None:
-        """A checkpoint of ``update`` in every run directory, each of its own part of ``state``."""
-        for ckpt, part in zip(ckpts, members.split(state)):
-            ckpt.save(update, part)
-
-    bar = None
+    t = _Training(root, variants, bool(swept), list(range(config.seed, config.seed + config.num_seeds)),
+                  saved_where=root)
     try:
         env, env_params, where = build_env(config)
-        program, members, start = _program(config, variants, env, env_params)
+        program, t.members, start = _program(config, variants, env, env_params)
         like = [start(v, abstract=True) for v in variants]  # shapes only: nothing allocated yet
         if memory_check:
-            joined = jax.eval_shape(members.join, like) if members.size > 1 else like[0]
-            est = estimate(joined, config.num_steps, config.num_minibatches)
-            scale = "--num-envs / --num-steps / --image-size" + (" / --num-seeds" if members.size > 1 else "")
-            check_memory(est, f"{scale} ({config.num_envs} x {config.num_steps}, {config.image_size} px, "
-                              f"{members.size} member(s))")
-            print(f"memory estimate: {est.describe()}")
-        if sweep:
-            print(f"sweep {root}: {len(variants)} variants ({'; '.join(v.label for v in variants)}) x {len(seeds)} "
-                  f"seed(s) = {members.size} members in one program")
-        print(f"run {root}: {program.policy.config.name}, {config.num_envs} envs x {config.num_steps} steps x "
-              f"{config.num_updates} updates, on {where}")
-
-        # orbax starts a background thread when a manager is made; a signal in the middle of that would
-        # leave a manager the finally below cannot close (its thread then dies noisily at exit).
-        with signals.deferred():
-            ckpts.extend(Checkpointer(v.run_dir, keep=config.keep_checkpoints) for v in variants)
-        saved_where = f"the checkpoints/ of every variant under {root}" if sweep else ckpts[0].directory
-        states = None
-        if config.resume:
-            start_update, states = _restore(ckpts, variants, like)
-            if states is None:
-                print(f"{root} has no complete checkpoint" + (" common to every variant" if sweep else "")
-                      + ": starting from update 0 with its saved config")
-        if start_update > config.num_updates:
-            raise UsageError(f"--num-updates {config.num_updates} is below the {start_update} updates {root} has done "
-                             "(its newest checkpoint); give at least that to continue it")
-        runner = members.join(states if states is not None else [start(v) for v in variants])
-        done_updates = start_update = int(np.asarray(runner.update).ravel()[0])
-        if config.resume and states is not None:
-            print(f"resumed from the checkpoint of update {done_updates}" + (" of every variant" if sweep else ""))
-        if members.size == 1:
-            chunk = program.chunk
-        else:  # one program trains every member: vmap over the leading member axis of the runner state
-            chunk = jax.jit(lambda r, k: jax.vmap(lambda one: program.chunk(one, k))(r), static_argnums=1)
-        if jax.device_count() > 1:
-            if members.size == 1 and config.num_envs % jax.device_count() == 0:
-                runner = shard_runner(runner)
-                print(f"data parallel: {config.num_envs} environments over {jax.device_count()} devices")
-            else:
-                print(f"note: using one of {jax.device_count()} devices ({config.num_envs} environments, "
-                      f"{members.size} members: data parallelism needs one member and envs that split evenly)")
-        t0 = time.perf_counter()
-        print("compiling the training program...", end=" ", flush=True)
-        chunk.lower(runner, min(config.updates_per_chunk, config.num_updates)).compile()
-        print(f"{time.perf_counter() - t0:.1f} s")
-
-        def who(m: int) -> str:
-            v, s = members.variant_seed(m)
-            return f"{variants[v].label} seed {seeds[s]}" if sweep else f"seed {seeds[s]}"
-
-        steps_per_update = config.num_envs * config.num_steps
-        steps_per_member_update = members.size * steps_per_update  # the bar counts every member's steps
-        with signals.deferred():  # metrics.csv is repaired and rewritten atomically; let that finish
-            logs.extend(_RunLog(v.run_dir, seeds, done_updates, steps_per_update) for v in variants)
-        bar = tqdm(total=config.num_updates * steps_per_member_update, initial=done_updates * steps_per_member_update,
-                   unit="step", unit_scale=True, desc="train", file=sys.stdout, mininterval=1.0)
-        t_start = time.perf_counter()
-        while done_updates < config.num_updates:
-            to_ckpt = config.checkpoint_every - done_updates % config.checkpoint_every
-            k = min(config.updates_per_chunk, config.num_updates - done_updates, to_ckpt)
-            t0 = time.perf_counter()
-            new_runner, metrics = chunk(runner, k)
-            metrics = jax.device_get(metrics)
-            dt = time.perf_counter() - t0
-            # From here to the end of the checkpoint's save a signal waits (StopSignals.deferred):
-            # the state, metrics.csv and the checkpoints move on together.
-            with signals.deferred():
-                per_member = [chunk_summary(members.member(metrics, m)) for m in range(members.size)]
-                bad = [m for m, (losses, _) in enumerate(per_member) if not np.isfinite(losses["total_loss"])]
-                if bad:
-                    save(done_updates, runner)  # the last good state
-                    raise FloatingPointError(
-                        f"non-finite loss ({', '.join(who(m) for m in bad)}) in updates {done_updates + 1}.."
-                        f"{done_updates + k}; stopped. The last good state is the checkpoint of update "
-                        f"{done_updates} in {saved_where}"
-                    )
-                runner, done_updates = new_runner, done_updates + k
-                for m, (losses, paper) in enumerate(per_member):
-                    v, s = members.variant_seed(m)
-                    logs[v].write({
-                        "seed": seeds[s], "update": done_updates, "env_steps": done_updates * steps_per_update,
-                        "wall_s": round(time.perf_counter() - t_start, 3),
-                        # the whole program's rate: all members (seeds and variants) together
-                        "steps_per_s": round(k * steps_per_member_update / dt, 1),
-                        "episodes": paper["episodes"], **{m_: paper.get(m_, float("nan")) for m_ in METRIC_NAMES},
-                        **{f: losses[f] for f in CSV_FIELDS if f in losses},
-                    })
-                for log in logs:
-                    log.flush()  # on disk before the checkpoint: metrics.csv never lags the checkpoints
-                if done_updates % config.checkpoint_every == 0 or done_updates == config.num_updates:
-                    save(done_updates, runner)
-            bar.update(k * steps_per_member_update)
-            mean = lambda m: np.mean([p.get(m, np.nan) for _, p in per_member])  # noqa: E731
-            bar.set_postfix(ret=f"{mean('R_mean'):.2f}", SRT=f"{mean('SRT'):.2f}", refresh=False)
+            _check_memory(config, t.members, like)
+        _announce(t, config, program, where)
+        _open_checkpoints(t, config, signals)
+        _initial_state(t, config, like, start)
+        chunk = _chunk_program(t, config, program)
+        _compile(chunk, t.runner, config)
+        _loop(t, config, chunk, signals)
     except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM (signals.Interrupted)
-        if bar is not None:
-            bar.close()
-        status = e.exit_status if isinstance(e, Interrupted) else 130
-        what = f"interrupted ({e.name})" if isinstance(e, Interrupted) else "interrupted"
-        if runner is not None and done_updates > start_update and ckpts:
-            with signals.deferred(raise_pending=False):  # a second signal does not cut the save short
-                save(done_updates, runner)
-            print(f"\n{what}: saved the checkpoint of update {done_updates}"
-                  f"{' of every variant' if sweep else ''}; continue with --resume {root}", flush=True)
-        elif start_update:
-            print(f"\n{what} before update {start_update + 1}: the checkpoint of update {start_update} is kept; "
-                  f"continue with --resume {root}", flush=True)
-        else:
-            print(f"\n{what} before the first update: nothing to save; start it again with --resume {root}",
-                  flush=True)
-        raise SystemExit(status)
+        _interrupted(t, e, signals)
     finally:
-        for log in logs:
-            log.close()
-        for ckpt in ckpts:
-            ckpt.close()
-    bar.close()
-    where_metrics = f"each variant's metrics.csv under {root}" if sweep else logs[0].csv_path
-    print(f"done: {done_updates} updates in {time.perf_counter() - t_start:.0f} s; metrics in {where_metrics}")
+        t.close()
+    t.bar.close()
+    where_metrics = f"each variant's metrics.csv under {root}" if t.sweep else t.logs[0].csv_path
+    print(f"done: {t.done_updates} updates in {time.perf_counter() - t.t_start:.0f} s; metrics in {where_metrics}")
     return root
+
+
+def _check_memory(config: TrainConfig, members: Members, like: list) -> None:
+    """Refuse (``memory.check_memory``) a program whose estimated memory cannot fit; print the estimate."""
+    joined = jax.eval_shape(members.join, like) if members.size > 1 else like[0]
+    est = estimate(joined, config.num_steps, config.num_minibatches)
+    scale = "--num-envs / --num-steps / --image-size" + (" / --num-seeds" if members.size > 1 else "")
+    check_memory(est, f"{scale} ({config.num_envs} x {config.num_steps}, {config.image_size} px, "
+                      f"{members.size} member(s))")
+    print(f"memory estimate: {est.describe()}")
+
+
+def _announce(t: _Training, config: TrainConfig, program, where: str) -> None:
+    if t.sweep:
+        print(f"sweep {t.root}: {len(t.variants)} variants ({'; '.join(v.label for v in t.variants)}) x "
+              f"{len(t.seeds)} seed(s) = {t.members.size} members in one program")
+    print(f"run {t.root}: {program.policy.config.name}, {config.num_envs} envs x {config.num_steps} steps x "
+          f"{config.num_updates} updates, on {where}")
+
+
+def _open_checkpoints(t: _Training, config: TrainConfig, signals: StopSignals) -> None:
+    # orbax starts a background thread when a manager is made; a signal in the middle of that would
+    # leave a manager the finally of _train cannot close (its thread then dies noisily at exit).
+    with signals.deferred():
+        t.ckpts.extend(Checkpointer(v.run_dir, keep=config.keep_checkpoints) for v in t.variants)
+    t.saved_where = f"the checkpoints/ of every variant under {t.root}" if t.sweep else t.ckpts[0].directory
+
+
+def _initial_state(t: _Training, config: TrainConfig, like: list, start) -> None:
+    """``t.runner``: the newest common checkpoint of a resumed run, else the initial state."""
+    states = None
+    if config.resume:
+        t.start_update, states = _restore(t.ckpts, t.variants, like)
+        if states is None:
+            print(f"{t.root} has no complete checkpoint" + (" common to every variant" if t.sweep else "")
+                  + ": starting from update 0 with its saved config")
+    if t.start_update > config.num_updates:
+        raise UsageError(f"--num-updates {config.num_updates} is below the {t.start_update} updates {t.root} has "
+                         "done (its newest checkpoint); give at least that to continue it")
+    t.runner = t.members.join(states if states is not None else [start(v) for v in t.variants])
+    t.done_updates = t.start_update = int(np.asarray(t.runner.update).ravel()[0])
+    if config.resume and states is not None:
+        print(f"resumed from the checkpoint of update {t.done_updates}" + (" of every variant" if t.sweep else ""))
+
+
+def _chunk_program(t: _Training, config: TrainConfig, program):
+    """The compiled chunk of updates for every member; shards ``t.runner`` over several devices
+    when the run allows data parallelism."""
+    members = t.members
+    if members.size == 1:
+        chunk = program.chunk
+    else:  # one program trains every member: vmap over the leading member axis of the runner state
+        chunk = jax.jit(lambda r, k: jax.vmap(lambda one: program.chunk(one, k))(r), static_argnums=1)
+    if jax.device_count() > 1:
+        if members.size == 1 and config.num_envs % jax.device_count() == 0:
+            t.runner = shard_runner(t.runner)
+            print(f"data parallel: {config.num_envs} environments over {jax.device_count()} devices")
+        else:
+            print(f"note: using one of {jax.device_count()} devices ({config.num_envs} environments, "
+                  f"{members.size} members: data parallelism needs one member and envs that split evenly)")
+    return chunk
+
+
+def _compile(chunk, runner, config: TrainConfig) -> None:
+    t0 = time.perf_counter()
+    print("compiling the training program...", end=" ", flush=True)
+    chunk.lower(runner, min(config.updates_per_chunk, config.num_updates)).compile()
+    print(f"{time.perf_counter() - t0:.1f} s")
+
+
+def _loop(t: _Training, config: TrainConfig, chunk, signals: StopSignals) -> None:
+    """Chunks of updates until ``config.num_updates``, each logged and checkpointed (``_record``)."""
+    steps_per_update = config.num_envs * config.num_steps
+    steps_per_member_update = t.members.size * steps_per_update  # the bar counts every member's steps
+    with signals.deferred():  # metrics.csv is repaired and rewritten atomically; let that finish
+        t.logs.extend(_RunLog(v.run_dir, t.seeds, t.done_updates, steps_per_update) for v in t.variants)
+    t.bar = tqdm(total=config.num_updates * steps_per_member_update, initial=t.done_updates * steps_per_member_update,
+                 unit="step", unit_scale=True, desc="train", file=sys.stdout, mininterval=1.0)
+    t.t_start = time.perf_counter()
+    while t.done_updates < config.num_updates:
+        to_ckpt = config.checkpoint_every - t.done_updates % config.checkpoint_every
+        k = min(config.updates_per_chunk, config.num_updates - t.done_updates, to_ckpt)
+        t0 = time.perf_counter()
+        new_runner, metrics = chunk(t.runner, k)
+        metrics = jax.device_get(metrics)
+        dt = time.perf_counter() - t0
+        # From here to the end of the checkpoint's save a signal waits (StopSignals.deferred):
+        # the state, metrics.csv and the checkpoints move on together.
+        with signals.deferred():
+            per_member = _record(t, config, new_runner, metrics, k, k * steps_per_member_update / dt)
+        t.bar.update(k * steps_per_member_update)
+        mean = lambda m: np.mean([p.get(m, np.nan) for _, p in per_member])  # noqa: E731
+        t.bar.set_postfix(ret=f"{mean('R_mean'):.2f}", SRT=f"{mean('SRT'):.2f}", refresh=False)
+
+
+def _record(t: _Training, config: TrainConfig, new_runner, metrics, k: int, steps_per_s: float) -> list:
+    """The chunk of ``k`` updates that ended in ``new_runner``: refused on a non-finite loss (the
+    last good state saved), else made the current state, its rows written to every metrics.csv
+    and TensorBoard run, and checkpointed when due. Returns each member's (losses, paper metrics)."""
+    members = t.members
+    per_member = [chunk_summary(members.member(metrics, m)) for m in range(members.size)]
+    bad = [m for m, (losses, _) in enumerate(per_member) if not np.isfinite(losses["total_loss"])]
+    if bad:
+        t.save(t.done_updates, t.runner)  # the last good state
+        raise FloatingPointError(
+            f"non-finite loss ({', '.join(t.who(m) for m in bad)}) in updates {t.done_updates + 1}.."
+            f"{t.done_updates + k}; stopped. The last good state is the checkpoint of update "
+            f"{t.done_updates} in {t.saved_where}"
+        )
+    t.runner, t.done_updates = new_runner, t.done_updates + k
+    steps_per_update = config.num_envs * config.num_steps
+    for m, (losses, paper) in enumerate(per_member):
+        v, s = members.variant_seed(m)
+        t.logs[v].write({
+            "seed": t.seeds[s], "update": t.done_updates, "env_steps": t.done_updates * steps_per_update,
+            "wall_s": round(time.perf_counter() - t.t_start, 3),
+            # the whole program's rate: all members (seeds and variants) together
+            "steps_per_s": round(steps_per_s, 1),
+            "episodes": paper["episodes"], **{m_: paper.get(m_, float("nan")) for m_ in METRIC_NAMES},
+            **{f: losses[f] for f in CSV_FIELDS if f in losses},
+        })
+    for log in t.logs:
+        log.flush()  # on disk before the checkpoint: metrics.csv never lags the checkpoints
+    if t.done_updates % config.checkpoint_every == 0 or t.done_updates == config.num_updates:
+        t.save(t.done_updates, t.runner)
+    return per_member
+
+
+def _interrupted(t: _Training, e: KeyboardInterrupt, signals: StopSignals):
+    """Ctrl-C or SIGTERM: save the last completed update (if it is new) and exit with 130 / 143."""
+    if t.bar is not None:
+        t.bar.close()
+    status = e.exit_status if isinstance(e, Interrupted) else 130
+    what = f"interrupted ({e.name})" if isinstance(e, Interrupted) else "interrupted"
+    if t.runner is not None and t.done_updates > t.start_update and t.ckpts:
+        with signals.deferred(raise_pending=False):  # a second signal does not cut the save short
+            t.save(t.done_updates, t.runner)
+        print(f"\n{what}: saved the checkpoint of update {t.done_updates}"
+              f"{' of every variant' if t.sweep else ''}; continue with --resume {t.root}", flush=True)
+    elif t.start_update:
+        print(f"\n{what} before update {t.start_update + 1}: the checkpoint of update {t.start_update} is kept; "
+              f"continue with --resume {t.root}", flush=True)
+    else:
+        print(f"\n{what} before the first update: nothing to save; start it again with --resume {t.root}",
+              flush=True)
+    raise SystemExit(status)
 
 
 def main(argv=None):
