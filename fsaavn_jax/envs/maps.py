@@ -46,12 +46,14 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from fsaavn_jax.conventions import HEADING_STEPS, NUM_HEADINGS, TURN_RIGHT
 from fsaavn_jax.scenes.render import CAMERA_HEIGHT, HFOV_DEG, MAX_DEPTH
 
-# (du, dv) lattice/map step of each heading: east, north, west, south.
-HEADING_DUV = np.array([[0, 1], [1, 0], [0, -1], [-1, 0]], dtype=np.int32)
+# (du, dv) lattice/map step of each heading: east, north, west, south. The maps index [u north,
+# v east], so this is the (x east, y north) heading step with its axes swapped.
+HEADING_DUV = np.ascontiguousarray(HEADING_STEPS[:, ::-1]).astype(np.int32)
 # The step to the agent's right for each heading: the heading one clockwise turn away (h - 1).
-RIGHT_DUV = HEADING_DUV[(np.arange(4) + 3) % 4]
+RIGHT_DUV = HEADING_DUV[(np.arange(NUM_HEADINGS) + TURN_RIGHT) % NUM_HEADINGS]
 AM_ENCODINGS = ("average_intensity", "intensity")
 
 

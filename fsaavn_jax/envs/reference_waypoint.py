@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from fsaavn_jax.envs.avnav import FORWARD, LEFT, NUM_DRAWS, RIGHT, STOP
+from fsaavn_jax.conventions import FORWARD, LEFT, RIGHT, STOP
+from fsaavn_jax.envs.avnav import NUM_DRAWS
 from fsaavn_jax.envs.reference import ReferenceEnv, pick
 from fsaavn_jax.envs.reference_maps import TwinMaps, heading_step, intensity_np, to_allocentric
 

@@ -35,9 +35,10 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from fsaavn_jax.conventions import FORWARD, LEFT, NUM_HEADINGS, RIGHT, STOP, TURN_BACK, TURN_LEFT, TURN_RIGHT
 from fsaavn_jax.envs import maps as M
 from fsaavn_jax.envs import spaces
-from fsaavn_jax.envs.avnav import FORWARD, LEFT, NUM_DRAWS, RIGHT, STOP, AVNavEnv, EnvParams, EnvState, sample_draws
+from fsaavn_jax.envs.avnav import NUM_DRAWS, AVNavEnv, EnvParams, EnvState, sample_draws
 from fsaavn_jax.envs.target import uniform_index
 
 PLAN_DRAW = NUM_DRAWS  # column of the planner's uniform in a macro step's draws
@@ -189,9 +190,9 @@ class WaypointEnv:
         nd = dist[jnp.clip(nbr[:, 0], 0, lu - 1), jnp.clip(nbr[:, 1], 0, lv - 1)]
         on_path = edges[cell[0], cell[1]] & (nd == here - 1)
         nxt = jnp.argmax(on_path).astype(jnp.int32)  # lowest heading among the shortest paths
-        turn = (nxt - heading) % 4
+        turn = (nxt - heading) % NUM_HEADINGS
         behind = jnp.where(uniform_index(u, 2) == 0, LEFT, RIGHT)
-        planned = jnp.select([turn == 0, turn == 1, turn == 3], [FORWARD, LEFT, RIGHT], behind)
+        planned = jnp.select([turn == 0, turn == TURN_LEFT, turn == TURN_RIGHT], [FORWARD, LEFT, RIGHT], behind)
         # No path: the reference picks at random among the moves that the graph allows.
         ahead_open = edges[cell[0], cell[1], heading]
         fallback = jnp.where(ahead_open, jnp.array([FORWARD, LEFT, RIGHT])[uniform_index(u, 3)], behind)
@@ -234,7 +235,7 @@ class WaypointEnv:
             cut = collided & reachable & ~stop
             blocked = st.maps.blocked.at[cell[0], cell[1], nxt].set(st.maps.blocked[cell[0], cell[1], nxt] | cut)
             far = cell + jnp.asarray(M.HEADING_DUV)[nxt]
-            back = (nxt + 2) % 4
+            back = (nxt + TURN_BACK) % NUM_HEADINGS
             blocked = blocked.at[far[0], far[1], back].set(blocked[far[0], far[1], back] | cut, mode="drop")
             base = jax.tree_util.tree_map(lambda e, m: jnp.where(done, e, m), M.empty_maps(geo),
                                           st.maps.replace(blocked=blocked))

@@ -11,9 +11,8 @@ import zlib
 
 import numpy as np
 
+from fsaavn_jax.conventions import HEADING_NAMES, NUM_HEADINGS
 from fsaavn_jax.scenes.scene import Scene
-
-HEADING_NAMES = ("E", "N", "W", "S")
 
 _FONT = {  # 3x5 glyphs, rows top to bottom, 3 bits each
     "0": "111101101101111", "1": "010110010010111", "2": "111001111100111", "3": "111001111001111",
@@ -152,7 +151,7 @@ def contact_sheet(scene: Scene, num_nodes: int = 4, nodes=None, title: str | Non
         draw_text(sheet, "RGB", r0 + 2, c0 - 38, (80, 80, 80), scale=1)
         draw_text(sheet, "DEPTH", r0 + s + gap + 2, c0 - 38, (80, 80, 80), scale=1)
         draw_text(sheet, "SQRT", r0 + s + gap + 10, c0 - 38, (80, 80, 80), scale=1)
-        for hh in range(4):
+        for hh in range(NUM_HEADINGS):
             cc = c0 + hh * (s + gap)
             sheet[r0:r0 + s, cc:cc + s] = scene.rgb[n, hh]
             d = np.round(np.sqrt(scene.depth[n, hh, :, :, 0]) * 255).astype(np.uint8)

@@ -29,13 +29,14 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from fsaavn_jax.conventions import HEADING_STEPS
 from fsaavn_jax.scenes.materials import TEX, TEXTURE
 from fsaavn_jax.scenes.procedural import FloorPlan
 
 HFOV_DEG = 90.0  # SoundSpaces / habitat HFOV
 CAMERA_HEIGHT = 1.25  # metres above the floor, habitat's default sensor position
 MAX_DEPTH = 10.0  # metres; SoundSpaces clips and normalises depth by 10 m
-HEADING_DIRS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])  # the Scene contract's headings
+HEADING_DIRS = HEADING_STEPS.astype(np.float64)  # f64[4,2] unit (x, y) vectors of the headings
 
 # Surface codes in the packed hit (2 bits): a side face crossing x, a side face crossing y, top, bottom.
 FACE_X, FACE_Y, FACE_TOP, FACE_BOTTOM = 0, 1, 2, 3

@@ -78,8 +78,9 @@ from fsaavn_jax.audio.spectrogram_table import (
     read_table,
     write_table,
 )
+from fsaavn_jax.conventions import NUM_HEADINGS
 from fsaavn_jax.scenes.episodes import EpisodeTable
-from fsaavn_jax.scenes.scene import NUM_HEADINGS, Scene, SceneBank, SceneError
+from fsaavn_jax.scenes.scene import Scene, SceneBank, SceneError
 
 
 class SoundSpacesError(SceneError):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fsaavn_jax.conventions import HEADING_STEPS
 from fsaavn_jax.scenes.furniture import PIECE_KINDS, Piece, make_piece
 from fsaavn_jax.scenes.materials import MAT
 from fsaavn_jax.scenes.procedural.plan import AGENT_HEIGHT, BK, BODY_RADIUS, CEILING_RGB, DOOR_HEIGHT, DOOR_WIDTH, FLOOR_RGB, PAINTS, ROOM_TYPES, STEP_HEIGHT, WALL_THICKNESS, WALL_TILES
@@ -236,7 +237,7 @@ def _piece_boxes(piece: Piece, side: int, origin: np.ndarray):
     ``side`` is the heading (0 east, 1 north, 2 west, 3 south) of the wall's outward normal n; the
     piece's u axis runs along t = n rotated by +90 degrees and its v axis along -n, from ``origin``.
     """
-    n = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]][side], dtype=np.float64)
+    n = HEADING_STEPS[side].astype(np.float64)
     tvec = np.array([-n[1], n[0]])
     out = []
     for p in piece.parts:
