@@ -619,8 +619,8 @@ def evaluate_run(run_dir: str, split: str = "test", episodes: int = DEFAULT_EPIS
     if render and not isinstance(env, AVNavEnv):  # a waypoint agent (agents.py): macro steps, not drawn yet
         raise ValueError(f"--render draws step-level episodes; the {config.agent} agent's waypoint episodes are "
                          "not rendered (evaluate without --render)")
-    audio = env_params.audio
-    sounds = list(audio.sound_names) if audio is not None else ["placeholder"]
+    # Every source names its sounds; the placeholder's one is "placeholder".
+    sounds = list(env_params.audio.sound_names)
     scenes = [s.name for s in scene_objects]
     sound_split = getattr(config, "split", "telephone")
     table = env_params.episodes

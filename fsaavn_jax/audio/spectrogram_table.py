@@ -46,11 +46,12 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from fsaavn_jax.checked_npz import read_checked_npz, write_checked_npz
 from fsaavn_jax.audio.acoustics import fft_length
 from fsaavn_jax.audio.spectrogram import binaural_spectrogram, spectrogram_shape
+from fsaavn_jax.checked_npz import read_checked_npz, write_checked_npz
+# Also imported from here by procedural_table.py (and its tests).
+from fsaavn_jax.conventions import NUM_HEADINGS
 
-NUM_HEADINGS = 4
 DTYPES = ("uint8", "float16", "float32")
 TABLE_VERSION = 1  # bump when the table's recipe changes, so stale cache files are rebuilt
 
@@ -75,10 +76,6 @@ def _spectrograms(rir_spec: jax.Array, clip_spec: jax.Array, num_samples: int, f
     """
     y = jnp.fft.irfft(rir_spec * clip_spec, n=fft_len, axis=-1)[..., :num_samples]
     return binaural_spectrogram(y)
-
-
-def spectrogram_frames_for(sample_rate: int) -> int:
-    return spectrogram_shape(int(sample_rate))[1]
 
 
 def quantize(values: np.ndarray, dtype: str) -> tuple[np.ndarray, np.float32]:
@@ -206,7 +203,8 @@ class SceneTable:
 
 @struct.dataclass
 class SpectrogramTable:
-    """The audio source of scenes with dense tables: S scene slots, M sounds, N = N_max nodes.
+    """The audio source of scenes with dense tables: S scene slots, M sounds, N = N_max nodes
+    (an ``audio.source.AudioSource``).
 
     Attributes:
       values: [S, M, N, 4, N, 65, F, 2] uint8, float16 or float32; padded nodes and slots are 0.

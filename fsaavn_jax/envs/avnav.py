@@ -8,8 +8,9 @@ computes SPLT, SNAT, etc.
 
 Dynamics (paper section 3, SoundSpaces action semantics):
 
-* Actions ``STOP=0, FORWARD=1, LEFT=2, RIGHT=3``. FORWARD follows ``neighbors[node, heading]``;
-  -1 is a collision and the agent stays. LEFT is heading+1 mod 4, RIGHT heading-1 mod 4.
+* Actions ``STOP=0, FORWARD=1, LEFT=2, RIGHT=3`` (``fsaavn_jax/conventions.py``). FORWARD follows
+  ``neighbors[node, heading]``; -1 is a collision and the agent stays. LEFT is heading+1 mod 4,
+  RIGHT heading-1 mod 4.
 * STOP ends the episode; it is a success only on the target's node. After ``max_steps`` actions
   (500) the episode is truncated as a failure.
 * After the agent's action, unless it was STOP, the target ticks (``target.advance_target``).
@@ -38,14 +39,16 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from fsaavn_jax.audio.placeholder import PlaceholderAudio, bank_sample_rate
+from fsaavn_jax.audio.source import AudioSource, observation_shape
+# The action ids are the conventions module's; they are re-exported here (and by ``envs``) for the
+# env's users.
+from fsaavn_jax.conventions import FORWARD, LEFT, NUM_ACTIONS, NUM_HEADINGS, RIGHT, STOP, TURN_LEFT, TURN_RIGHT
 from fsaavn_jax.envs import spaces
 from fsaavn_jax.envs.target import advance_target, sample_destination, uniform_index
 from fsaavn_jax.metrics import DYNAMIC_KEYS, REQUIRED_KEYS
-from fsaavn_jax.scenes.placeholder import placeholder_spectrogram
-from fsaavn_jax.scenes.scene import NUM_HEADINGS, SPEC_BINS, SceneBank, spectrogram_frames
+from fsaavn_jax.scenes.scene import SceneBank
 
-STOP, FORWARD, LEFT, RIGHT = 0, 1, 2, 3
-NUM_ACTIONS = 4
 MODALITIES = ("depth", "rgb", "rgbd", "blind")
 REWARDS = ("paper", "soundspaces")
 HEARINGS = ("binaural", "deaf")
@@ -110,13 +113,14 @@ class EnvParams:
       approach_reward: +0.25 for a step that brings the agent closer (paper reward).
       distance_reward_scale: reward per metre of distance closed (SoundSpaces reward): 1.0 (Table 4);
         CMHM's training config uses 0.25 (``python -m fsaavn_jax.train --reward cmhm``).
-      audio: where the spectrogram comes from. ``None``: the placeholder of ``scenes/placeholder.py``
-        (level from the bank's ``binaural_gain``, no room acoustics). Otherwise an *audio source*
-        for the bank's slots: a struct with static ``sound_names`` (the sounds episodes draw
-        from, uniformly) and ``spectrogram(scene, receiver, heading, source, sound) -> f32[65,F,2]``,
+      audio: where the spectrogram comes from: an *audio source* for the bank's slots
+        (``audio.source.AudioSource``: static ``sound_names``, the sounds episodes draw from
+        uniformly, and ``spectrogram(scene, receiver, heading, source, sound) -> f32[65,F,2]``),
         e.g. ``audio.tap_bank.TapBank`` (procedural scenes, rendered per step) or the SoundSpaces
-        loader's tables. Its structure is static: swapping in another source of the same shapes
-        does not recompile.
+        loader's tables. Given as ``None`` (the default), it is the placeholder of ``bank``,
+        ``audio.placeholder.PlaceholderAudio`` (level from the bank's ``binaural_gain``, no room
+        acoustics): see ``__post_init__``. Its structure is static: swapping in another source of
+        the same shapes does not recompile.
       episodes: ``None`` (starts drawn uniformly, as below) or a dataset's episodes, an
         ``EpisodeTable`` (``scenes/episodes.py``, e.g. SoundSpaces' from ``load_soundspaces``): a
         reset then plays episode ``floor(u * E)`` of its E, u being the scene draw: its scene, agent
@@ -136,12 +140,21 @@ class EnvParams:
     slack_reward: float = -0.01
     approach_reward: float = 0.25
     distance_reward_scale: float = 1.0
-    audio: Any = None
+    audio: AudioSource = None  # None only as given: __post_init__ replaces it
     episodes: Any = None
+
+    def __post_init__(self):
+        # The one place where "no audio source" becomes the placeholder source, so that the env never
+        # branches on it. Every construction passes here (``replace`` and pytree unflattening too);
+        # only a given None converts, and that needs a concrete bank (the placeholder reads its sample
+        # rate on the host), so build params outside jit. A ``bank`` that is not a SceneBank (a
+        # prefix tree of in_axes, say) is left alone.
+        if self.audio is None and isinstance(self.bank, SceneBank):
+            object.__setattr__(self, "audio", PlaceholderAudio.for_bank(self.bank))
 
     @property
     def num_sounds(self) -> int:
-        return 1 if self.audio is None else self.audio.num_sounds
+        return self.audio.num_sounds
 
 
 @struct.dataclass
@@ -153,7 +166,8 @@ class EnvState:
       agent_node, heading: the agent's node and heading (0..3).
       target_node, target_goal: the source's node and current destination.
       target_static: bool[] the source does not move in this episode.
-      sound: the episode's sound, an index into ``params.audio.sound_names`` (0 with placeholder audio).
+      sound: the episode's sound, an index into ``params.audio.sound_names`` (always 0 with the
+        placeholder's one sound).
       step_count: actions taken so far in this episode.
       start_node, start_heading: the agent's start, for the episode's measurements.
       num_moves: successful FORWARD moves (path length = num_moves * grid_size).
@@ -205,14 +219,13 @@ class AVNavEnv:
     def __init__(self, bank: SceneBank, config: EnvConfig = EnvConfig()):
         self.bank = bank
         self.config = config
-        rates = set(map(int, jax.device_get(bank.sample_rate)))
-        if len(rates) != 1:
-            raise ValueError(f"a bank serves one sample rate, got {sorted(rates)}")
-        self.spec_frames = spectrogram_frames(rates.pop())
+        # (65, F, 2): every audio source of this bank's rate serves this shape (``audio/source.py``).
+        self.spectrogram_shape = observation_shape(bank_sample_rate(bank))
 
     # ----------------------------------------------------------------------------------- params
     @property
     def default_params(self) -> EnvParams:
+        """The bank with the placeholder audio source and the paper's numbers."""
         return EnvParams(bank=self.bank)
 
     @staticmethod
@@ -221,14 +234,16 @@ class AVNavEnv:
         return params.replace(p_move=3.0 / 7.0, static_episode_prob=0.5)
 
     @staticmethod
-    def swap_scenes(params: EnvParams, bank: SceneBank, audio=None, episodes=None) -> EnvParams:
+    def swap_scenes(params: EnvParams, bank: SceneBank, audio: AudioSource | None = None,
+                    episodes=None) -> EnvParams:
         """``params`` serving ``bank`` (and its ``audio`` source and ``episodes`` table) instead;
         shapes and dtypes must match the current ones, so nothing recompiles.
 
-        An audio source and an episode table belong to their scenes: when ``params`` has one, the
-        new bank's must be given.
+        An audio source and an episode table belong to their scenes: when ``params`` has a source
+        other than the placeholder, or a table, the new bank's must be given. Without ``audio``, a
+        placeholder source is rebuilt from the new bank.
         """
-        if (params.audio is None) != (audio is None):
+        if audio is None and not isinstance(params.audio, PlaceholderAudio):
             raise ValueError("params and the swap disagree on audio: pass the new bank's audio source exactly "
                              "when params has one (the old source belongs to the old scenes)")
         if (params.episodes is None) != (episodes is None):
@@ -251,11 +266,12 @@ class AVNavEnv:
                 if getattr(old, k) != getattr(new, k)
             }
             raise ValueError(f"the new bank's arrays differ in shape or dtype (old, new): {diff}")
-        if audio is not None:
-            if type(audio) is not type(params.audio) or signature(audio) != signature(params.audio):
-                raise ValueError("the new audio source differs in type, shapes, dtypes or sounds from the current one")
-            audio.check_matches(bank)
-        return params.replace(bank=bank, audio=audio, episodes=episodes)
+        # audio=None: EnvParams builds the new bank's placeholder.
+        swapped = params.replace(bank=bank, audio=audio, episodes=episodes)
+        if type(swapped.audio) is not type(params.audio) or signature(swapped.audio) != signature(params.audio):
+            raise ValueError("the new audio source differs in type, shapes, dtypes or sounds from the current one")
+        swapped.audio.check_matches(bank)
+        return swapped
 
     # ----------------------------------------------------------------------------------- spaces
     def action_space(self, params: EnvParams | None = None) -> spaces.Discrete:
@@ -268,7 +284,7 @@ class AVNavEnv:
             obs["depth"] = spaces.Box(0.0, 1.0, (h, w, 1), jnp.float32)
         if self.config.modality in ("rgb", "rgbd"):
             obs["rgb"] = spaces.Box(0, 255, (h, w, 3), jnp.uint8)
-        obs["spectrogram"] = spaces.Box(0.0, float("inf"), (SPEC_BINS, self.spec_frames, 2), jnp.float32)
+        obs["spectrogram"] = spaces.Box(0.0, float("inf"), self.spectrogram_shape, jnp.float32)
         return spaces.Dict(obs)
 
     # ------------------------------------------------------------------------------ observation
@@ -282,10 +298,7 @@ class AVNavEnv:
         if self.config.modality in ("rgb", "rgbd"):
             obs["rgb"] = bank.rgb[s, n, h]
         if self.config.hearing == "deaf":
-            obs["spectrogram"] = jnp.zeros((SPEC_BINS, self.spec_frames, 2), jnp.float32)
-        elif params.audio is None:
-            gain = bank.binaural_gain[s, n, h, state.target_node]
-            obs["spectrogram"] = placeholder_spectrogram(gain, self.spec_frames)
+            obs["spectrogram"] = jnp.zeros(self.spectrogram_shape, jnp.float32)
         else:
             obs["spectrogram"] = params.audio.spectrogram(s, n, h, state.target_node, state.sound)
         return obs
@@ -367,7 +380,7 @@ class AVNavEnv:
         ahead = bank.neighbors[s, state.agent_node, state.heading]
         moved = (action == FORWARD) & (ahead >= 0)
         agent = jnp.where(moved, ahead, state.agent_node)
-        turn = jnp.where(action == LEFT, 1, jnp.where(action == RIGHT, NUM_HEADINGS - 1, 0))
+        turn = jnp.where(action == LEFT, TURN_LEFT, jnp.where(action == RIGHT, TURN_RIGHT, 0))
         heading = (state.heading + turn) % NUM_HEADINGS
 
         # Target.

@@ -12,6 +12,10 @@ import dataclasses
 
 import numpy as np
 
+from fsaavn_jax.audio.acoustics import Acoustics, render_binaural_np
+from fsaavn_jax.audio.placeholder import PLACEHOLDER_LEVEL, placeholder_sound_template
+from fsaavn_jax.audio.spectrogram import HOP_LENGTH, N_FFT, WIN_LENGTH, periodic_hann
+from fsaavn_jax.conventions import FORWARD, LEFT, RIGHT, STOP
 from fsaavn_jax.envs.avnav import (
     DRAW_AGENT,
     DRAW_GOAL,
@@ -22,14 +26,7 @@ from fsaavn_jax.envs.avnav import (
     DRAW_SOUND,
     DRAW_STATIC,
     DRAW_TARGET,
-    FORWARD,
-    LEFT,
-    RIGHT,
-    STOP,
 )
-from fsaavn_jax.audio.acoustics import Acoustics, render_binaural_np
-from fsaavn_jax.audio.spectrogram import HOP_LENGTH, N_FFT, WIN_LENGTH, periodic_hann
-from fsaavn_jax.scenes.placeholder import PLACEHOLDER_LEVEL, placeholder_sound_template
 from fsaavn_jax.scenes.scene import Scene
 
 f32 = np.float32
@@ -83,7 +80,9 @@ class ReferenceEnv:
 
     ``acoustics`` (one ``Acoustics`` per scene) and ``clips`` f32[M,T] make it render the audio the
     way ``audio.tap_bank.TapBank`` does, with ``render_binaural_np`` (scipy convolution) and
-    ``spectrogram_np``; without them it serves the placeholder audio.
+    ``spectrogram_np``; without them it serves the placeholder audio (``audio.placeholder``'s
+    template and level applied to the scene's gains, written out here in numpy). It does not read
+    ``params.audio``: the twin computes its audio itself, to check the env's source.
     """
 
     def __init__(self, scenes: list[Scene], params, modality: str = "depth", reward: str = "soundspaces",

@@ -1,7 +1,8 @@
 """Scenes: the Scene contract, the SceneBank, and the scene sources."""
 
+from fsaavn_jax.conventions import NUM_HEADINGS
 from fsaavn_jax.scenes.ascii import builtin_scenes, from_ascii, parse_ascii
-from fsaavn_jax.scenes.scene import NUM_HEADINGS, Scene, SceneBank, SceneError, spectrogram_frames
+from fsaavn_jax.scenes.scene import Scene, SceneBank, SceneError
 from fsaavn_jax.scenes.sets import CacheError, load_procedural, load_scenes
 
 __all__ = [
@@ -15,5 +16,4 @@ __all__ = [
     "load_procedural",
     "load_scenes",
     "parse_ascii",
-    "spectrogram_frames",
 ]

@@ -6,15 +6,19 @@ the trainer be built and tested before the renderer (``render.py``) and the acou
 learnable (walls come nearer as the agent approaches them; the sound is louder near the target and
 louder in the ear that faces it), but they are not physically based. Scenes built with them say so
 through these function names only; nothing else should rely on their exact values.
+
+The audio table here is the scene's ``binaural_gain``; the spectrogram made from it is the
+placeholder audio *source*, ``audio/placeholder.py`` (the audio layer serves every source).
 """
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from fsaavn_jax.scenes.scene import NUM_HEADINGS, SPEC_BINS
+# Re-exported for experiments/bench_audio.py, which still imports the placeholder spectrogram from
+# here; it lives in audio/placeholder.py.
+from fsaavn_jax.audio.placeholder import placeholder_spectrogram  # noqa: F401
+from fsaavn_jax.conventions import NUM_HEADINGS
 
 CAMERA_HEIGHT = 1.25  # metres, the SoundSpaces camera height
 CEILING_HEIGHT = 2.5  # metres, placeholder room height
@@ -103,34 +107,6 @@ def placeholder_binaural_gain(positions, neighbors, dist, grid_size) -> np.ndarr
     left = level[:, None, :] * (1.0 + 0.5 * side)
     right = level[:, None, :] * (1.0 - 0.5 * side)
     return np.stack([left, right], axis=-1).astype(np.float32)
-
-
-def placeholder_sound_template(frames: int) -> np.ndarray:
-    """f32[65,frames] placeholder spectral shape of the source in [0,1]: low-pass, ring cadence.
-
-    numpy, so that inside a jitted step it is a constant: computed with jnp, XLA fuses it into the
-    broadcast below and recomputes the exp and cos for every output element.
-    """
-    f = np.arange(SPEC_BINS, dtype=np.float32)[:, None]
-    t = np.arange(frames, dtype=np.float32)[None, :]
-    return (np.exp(-f / 12.0) * (0.6 + 0.4 * np.cos(2 * np.pi * t / 8.0))).astype(np.float32)
-
-
-# Scale from linear gain to the placeholder's log level; 20 gives values in the range of real
-# SoundSpaces log1p-magnitude spectrograms (about 0-3).
-PLACEHOLDER_LEVEL = 20.0
-
-
-def placeholder_spectrogram(gain: jnp.ndarray, frames: int) -> jnp.ndarray:
-    """f32[...,65,frames,2] placeholder binaural spectrogram from (left, right) gains f32[...,2].
-
-    The fixed spectral shape scaled by each ear's log level ``log1p(20 * gain)``.
-    """
-    template = placeholder_sound_template(frames)
-    # The barrier keeps the two logarithms per observation from being fused into the broadcast,
-    # where XLA would recompute them once per bin (measured: 20 ms against 1.3 ms for 256 envs).
-    level = jax.lax.optimization_barrier(jnp.log1p(PLACEHOLDER_LEVEL * gain))
-    return template[:, :, None] * level[..., None, None, :]
 
 
 def placeholder_top_down_map(positions: np.ndarray, neighbors: np.ndarray, grid_size: float, pixels_per_cell: int = 8):

@@ -10,6 +10,7 @@ Conventions, shared by every module:
 * Heading ``h`` in {0,1,2,3} faces the unit vector ``(cos(h*pi/2), sin(h*pi/2))``: 0 = +x (east),
   1 = +y (north), 2 = -x (west), 3 = -y (south). TurnLeft is counter-clockwise, ``h+1 mod 4``;
   TurnRight is ``h-1 mod 4`` (SoundSpaces turns by 90 degrees on its grid; docs/design.md, "Scene").
+  ``fsaavn_jax/conventions.py`` holds these numbers for every module.
 * ``neighbors[n, h]`` is the node that MoveForward reaches from ``n`` facing ``h``, or -1 when the
   move collides. SoundSpaces moves to the graph neighbour that lies in the facing direction; on a
   4-connected grid graph that is exactly one grid step along the heading vector.
@@ -32,27 +33,16 @@ import scipy.sparse
 import scipy.sparse.csgraph
 from flax import struct
 
-NUM_HEADINGS = 4
-# Unit grid steps per heading, in (x, y): east, north, west, south (counter-clockwise order).
-HEADING_STEPS = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]], dtype=np.int64)
+from fsaavn_jax.audio.source import observation_shape
+from fsaavn_jax.conventions import HEADING_STEPS, NUM_HEADINGS, TURN_BACK
+
 # Padding value of ``dist``/``action_dist`` for padded nodes: larger than any real distance, and far
 # from int32 overflow when a few are added together.
 UNREACHABLE = 1 << 20
-# How many spectrogram rows SoundSpaces keeps: 257 STFT bins pooled by 4 (zero padded) = 65.
-SPEC_BINS = 65
 
 
 class SceneError(ValueError):
     """A scene's data is malformed. The message names the scene and what is wrong."""
-
-
-def spectrogram_frames(sample_rate: int) -> int:
-    """Time frames of the SoundSpaces spectrogram of a 1 s clip: 69 at 44.1 kHz, 26 at 16 kHz.
-
-    A centred STFT with hop 160 gives ``1 + sr // 160`` frames; the 4x4 block mean (zero padded at the
-    edge) divides that by 4, rounding up.
-    """
-    return -(-(1 + sample_rate // 160) // 4)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -106,7 +96,8 @@ class Scene:
 
     @property
     def spectrogram_shape(self) -> tuple[int, int, int]:
-        return (SPEC_BINS, spectrogram_frames(self.sample_rate), 2)
+        """(65, F, 2), the audio observation's shape at this scene's rate (``audio.source.observation_shape``)."""
+        return observation_shape(self.sample_rate)
 
     @classmethod
     def from_graph(
@@ -252,7 +243,7 @@ class Scene:
         steps = (self.positions[dst] - self.positions[src]) / self.grid_size
         need(np.allclose(steps, HEADING_STEPS[hd], atol=1e-3),
              "neighbors[n, h] must be one grid step from n along heading h")
-        need(np.all(nb[dst, (hd + 2) % NUM_HEADINGS] == src), "neighbors must be symmetric (undirected edges)")
+        need(np.all(nb[dst, (hd + TURN_BACK) % NUM_HEADINGS] == src), "neighbors must be symmetric (undirected edges)")
         need(np.array_equal(self.dist, _geodesic_hops(nb)), "dist disagrees with the graph (or graph is disconnected)")
         need(np.array_equal(self.next_hop, _next_hop(nb, self.dist)), "next_hop disagrees with the graph")
 
@@ -355,7 +346,7 @@ def _neighbor_table(cells: np.ndarray, edges: np.ndarray, keep: np.ndarray, n_in
     u, v = remap[e_keep[:, 0]], remap[e_keep[:, 1]]
     neighbors = -np.ones((keep.size, NUM_HEADINGS), dtype=np.int32)
     neighbors[u, h_keep] = v
-    neighbors[v, (h_keep + 2) % NUM_HEADINGS] = u  # edges are undirected
+    neighbors[v, (h_keep + TURN_BACK) % NUM_HEADINGS] = u  # edges are undirected
     return neighbors
 
 
