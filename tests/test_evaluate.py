@@ -387,7 +387,7 @@ def test_results_tables_have_dspl_where_present_and_a_dash_for_older_files(tmp_p
 
     p = protocols.get("cpu")
     paper = dict.fromkeys(ev.METRIC_NAMES, 0.0)
-    fsa = Row("replica", "telephone", fusion="fsa")  # in table 1 and in the controls
+    fsa = Row("replica", "telephone", fusion="fsa", audio="table")  # table 1's FSAAVN row
     rnd = Row("replica", "telephone", random=True)
     (tmp_path / fsa.key).mkdir()
     (tmp_path / rnd.key).mkdir()
@@ -406,7 +406,8 @@ def test_results_tables_have_dspl_where_present_and_a_dash_for_older_files(tmp_p
     assert row_values(str(tmp_path), fsa)["DSPL"] == [0.2, 0.25, 0.3] and "DSPL" not in row_values(str(tmp_path), rnd)
     h = 4.302653 * 0.05 / math.sqrt(3)
     text = table_md(p, "table1", str(tmp_path), metrics=("DSPL", "DSNA"))
-    fsa_line = next(line for line in text.splitlines() if line.startswith("| FSAAVN (FSA), depth |"))
+    fsa_line = next(line for line in text.splitlines()
+                    if line.startswith("| FSAAVN (FSA), depth, trained on audio tables |"))
     assert f"| 0.250 ± {h:.3f} | 0.100 ± 0.000 |" in fsa_line
     new = write_tables(p, ["table1", "controls"], str(tmp_path))
     assert f"0.250 ± {h:.3f}" in new.split("**Controls")[0]  # now table 1 has its DSPL/DSNA table
