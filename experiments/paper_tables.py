@@ -41,7 +41,7 @@ def plan(proto, rows, results_dir: str) -> list[str]:
         steps = proto.env_steps(r) * proto.seeds
         eval_steps = proto.episodes * proto.trials * (1 if r.random else proto.seeds) * proto.train_config(r).get(
             "max_episode_steps", 500) * 0.5  # episodes end at STOP or the limit; half the limit as an estimate
-        s = 0.0 if done else steps / proto.expected_steps_per_s + eval_steps / proto.expected_eval_steps_per_s
+        s = 0.0 if done else steps / proto.steps_per_s(r) + eval_steps / proto.expected_eval_steps_per_s
         total_s += s
         lines.append(f"  {'done ' if done else 'to do'}  {r.key:<48} {r.label:<46} "
                      f"{'-' if r.random else f'{proto.seeds} x {proto.env_steps(r):,}'} env steps   ~{s / 3600:.1f} h")
@@ -52,6 +52,7 @@ def plan(proto, rows, results_dir: str) -> list[str]:
             *(f"  {env}: {' '.join(protocols.as_flags(f))}" for env, f in proto.per_env.items()),
             f"results: {results_dir}"]
     tail = [f"expected wall-clock of what is to do: {total_s / 3600:.1f} h at {proto.expected_steps_per_s:.0f} "
+            f"(x {proto.table_speedup:g} on audio tables) "
             f"training env-steps/s and {proto.expected_eval_steps_per_s:.0f} evaluation env-steps/s (the rates "
             "docs/results.md measured for this protocol on a 2-core CPU)"]
     return head + lines + tail

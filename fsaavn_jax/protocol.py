@@ -109,6 +109,7 @@ class Protocol:
       expected_steps_per_s: the training rate (env-steps/s, all seeds of a row together) that
         ``--dry-run`` turns into wall-clock; where it was measured is in docs/results.md.
       expected_eval_steps_per_s: the same for evaluation.
+      table_speedup: the factor by which a row trained on audio tables beats ``expected_steps_per_s``.
       controls: which of ``CONTROLS`` the controls table has.
       table_audio: the (table, sound split) columns whose trained rows train on precomputed audio
         tables (``--audio table``) instead of the per-step render; every row is evaluated on the
@@ -124,6 +125,7 @@ class Protocol:
     splits: dict[str, tuple[str, ...]]
     per_env: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
     expected_steps_per_s: float = 150.0
+    table_speedup: float = 1.0  # how much faster a ``table_audio`` row trains (measured where set)
     expected_eval_steps_per_s: float = 300.0
     controls: tuple[str, ...] = CONTROLS
     table_audio: frozenset = frozenset()
@@ -153,6 +155,10 @@ class Protocol:
     def train_config(self, row: Row) -> dict[str, Any]:
         """Every TrainConfig field this protocol and row set, for ``fsaavn_jax.train``."""
         return {**self.train, **self.per_env.get(row.env, {}), **row.train_flags(), "num_seeds": self.seeds}
+
+    def steps_per_s(self, row: Row) -> float:
+        """The training rate ``--dry-run`` expects for ``row``."""
+        return self.expected_steps_per_s * (self.table_speedup if row.audio == "table" else 1.0)
 
     def env_steps(self, row: Row) -> int:
         """Env steps one seed of ``row`` trains for (0 for the random policy)."""
@@ -210,6 +216,7 @@ _CPU = Protocol(
     splits={"table1": ("telephone", "unheard"), "table2": ("telephone",), "table3": ("telephone",),
             "controls": ("telephone",)},
     expected_steps_per_s=175.0,  # the probe's first minutes with the machine to itself: 177-187
+    table_speedup=2.0,  # a whole update from float16 tables against the render: 2.01x (docs/benchmarks.md, session 6)
     expected_eval_steps_per_s=250.0,  # the first row's evaluation (16 slots, rendered audio): 262-307
     # The Telephone columns of Tables 1-3 train on float16 tables (docs/results.md, "Audio tables"):
     # the controls, trained on the render, keep the FSAAVN row that measures what the tables change.

@@ -78,6 +78,8 @@ def test_tables_share_rows_and_the_cpu_protocol_covers_the_issue():
     assert all(r.audio == "render" for r in p.rows("controls"))
     assert "replica-telephone-fsa-cnn-depth" in {r.key for r in p.rows("controls")}
     assert p.train["table_dtype"] == "float16"
+    table_row = next(r for r in p.rows("table1") if r.audio == "table")
+    assert p.steps_per_s(table_row) == p.table_speedup * p.steps_per_s(p.rows("controls")[0]) > p.expected_steps_per_s
     assert {r.split for r in p.rows("table1")} == {"telephone", "unheard"}
     assert {r.encoder for r in p.rows("table3")} == {"cnn", "vit-v", "capsule-v"}
     assert all(r.fusion == "concat" for r in p.rows("table3"))
