@@ -37,6 +37,8 @@ TABLE_TITLES = {
     "controls": "Controls: does the agent learn, and does it use the sound?",
 }
 TABLE1_FUSIONS = ("fsa", "concat", "emul", "em")
+# The paper's two waypoint baselines in Table 1 (agents.py, docs/baselines.md): their own networks.
+TABLE1_AGENTS = ("avwan", "cmhm")
 # The other readings of Eq. 1 (docs/fusion.md), in Table 1 beside the paper's four rows.
 TABLE1_READINGS = ("fsa2", "fsa-cat", "fsa4", "fsa8")
 TABLE2_MODALITIES = ("depth", "rgb", "rgbd", "blind")
@@ -63,6 +65,7 @@ class Row:
     modality: str = "depth"
     hearing: str = "binaural"
     audio: str = "render"  # training audio of procedural scenes: the per-step render or precomputed tables
+    agent: str = "fsaavn"  # or a waypoint baseline (agents.WAYPOINT_AGENTS), which has its own network
     random: bool = False  # the uniform random policy: nothing is trained
 
     @property
@@ -72,13 +75,19 @@ class Row:
             return f"{self.env}-{self.split}-random"
         deaf = "-deaf" if self.hearing == "deaf" else ""
         table = "-table" if self.audio == "table" else ""
-        return f"{self.env}-{self.split}-{self.fusion}-{self.encoder}-{self.modality}{deaf}{table}"
+        net = f"{self.fusion}-{self.encoder}" if self.agent == "fsaavn" else self.agent
+        return f"{self.env}-{self.split}-{net}-{self.modality}{deaf}{table}"
 
     @property
     def label(self) -> str:
         if self.random:
             return "uniform random policy"
-        what = _FUSION_LABEL.get(self.fusion, self.fusion)
+        if self.agent != "fsaavn":
+            from fsaavn_jax.agents import METHOD_NAMES
+
+            what = METHOD_NAMES[self.agent]
+        else:
+            what = _FUSION_LABEL.get(self.fusion, self.fusion)
         if self.encoder != "cnn":
             what += f", {_ENCODER_LABEL.get(self.encoder, self.encoder)}"
         what += f", {self.modality}"
@@ -91,7 +100,7 @@ class Row:
     def train_flags(self) -> dict[str, Any]:
         """The TrainConfig fields this row sets (the protocol sets the schedule)."""
         return dict(env=self.env, split=self.split, fusion=self.fusion, encoder=self.encoder,
-                    modality=self.modality, hearing=self.hearing, audio=self.audio)
+                    modality=self.modality, hearing=self.hearing, audio=self.audio, agent=self.agent)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,7 +148,9 @@ class Protocol:
             for split in self.splits.get(table, ()):
                 audio = "table" if (table, split) in self.table_audio else "render"
                 if table == "table1":
-                    out += [Row(env, split, fusion=f, audio=audio) for f in TABLE1_FUSIONS + TABLE1_READINGS]
+                    out += [Row(env, split, fusion=f, audio=audio) for f in TABLE1_FUSIONS]
+                    out += [Row(env, split, agent=a, audio=audio) for a in TABLE1_AGENTS]
+                    out += [Row(env, split, fusion=f, audio=audio) for f in TABLE1_READINGS]
                 elif table == "table2":
                     out += [Row(env, split, fusion=f, modality=m, audio=audio)
                             for m in TABLE2_MODALITIES for f in TABLE2_FUSIONS]

@@ -47,8 +47,10 @@ def test_paper_protocol_is_table_4():
     assert p.seeds == 5 and (p.episodes, p.trials) == (1000, 5)
     assert p.env_steps(r) == 5 * 150 * 40_000
     # Every family and sound split in every table: 2 x 3 columns.
-    # Table 1: the paper's four fusions and the four other readings of Eq. 1 (docs/fusion.md).
-    assert len(p.rows("table1")) == 2 * 3 * 8 and len(p.rows("table2")) == 2 * 3 * 8
+    # Table 1: the paper's four fusions, its two waypoint baselines (AV-WaN, CMHM) and the four
+    # other readings of Eq. 1 (docs/fusion.md).
+    assert len(p.rows("table1")) == 2 * 3 * 10 and len(p.rows("table2")) == 2 * 3 * 8
+    assert [r.agent for r in p.rows("table1")[:6]] == ["fsaavn"] * 4 + ["avwan", "cmhm"]
     assert {r.fusion for r in p.rows("table1")} == {"fsa", "concat", "emul", "em", "fsa2", "fsa-cat", "fsa4", "fsa8"}
 
 
@@ -59,8 +61,8 @@ def test_every_row_of_every_protocol_is_a_valid_training_command(name):
     assert len({r.key for r in rows}) == len(rows)
     for r in rows:
         cfg = resolve(parse_args(protocols.as_flags(p.train_config(r))))
-        assert (cfg.fusion, cfg.encoder, cfg.modality, cfg.hearing, cfg.split, cfg.audio) == (
-            r.fusion, r.encoder, r.modality, r.hearing, r.split, r.audio)
+        assert (cfg.fusion, cfg.encoder, cfg.modality, cfg.hearing, cfg.split, cfg.audio, cfg.agent) == (
+            r.fusion, r.encoder, r.modality, r.hearing, r.split, r.audio, r.agent)
         assert cfg.num_seeds == p.seeds
         if not r.random:
             assert cfg.num_updates * cfg.num_envs * cfg.num_steps == p.env_steps(r)
