@@ -212,3 +212,30 @@ def test_command_line_flag():
     assert train.parse_args(["--audio", "table"]).audio == "table"
     with pytest.raises(SystemExit):
         train.parse_args(["--audio", "lookup"])
+
+
+def test_waypoint_agents_hear_the_table_inside_their_macro_steps(small):
+    """AV-WaN's macro step is a bounded loop of low-level steps; the host table's callback runs
+    inside it, under vmap, and serves what the render gives (the cpu protocol's table rows)."""
+    from fsaavn_jax import agents
+
+    ps, bank, taps, render, root = small
+    host = pt.procedural_host_table([ps], bank, SPLIT, SUBSET, cache_dir=root / "float32", dtype="float32")
+    env = AVNavEnv(bank, EnvConfig(modality="depth", reward="soundspaces"))
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    out = {}
+    for name, audio in (("render", taps), ("table", host)):
+        wenv, wp = agents.wrap_env("avwan", "mp3d", env, env.default_params.replace(audio=audio))
+        obs, st = jax.jit(jax.vmap(wenv.reset, in_axes=(0, None)))(keys, wp)
+        step = jax.jit(jax.vmap(wenv.step, in_axes=(0, 0, 0, None)))
+        seen = []
+        for i in range(3):
+            obs, st, reward, _, info = step(jax.random.split(jax.random.PRNGKey(i + 1), 3), st,
+                                            jnp.array([3, 10, 50]), wp)
+            seen.append((np.asarray(obs["spectrogram"]), np.asarray(reward), np.asarray(info["num_low_level_steps"])))
+        out[name] = seen
+    for (sa, ra, na), (sb, rb, nb) in zip(out["render"], out["table"]):
+        np.testing.assert_allclose(sb, sa, atol=1e-4 * max(1.0, float(render.max())), rtol=0)
+        np.testing.assert_array_equal(rb, ra)
+        np.testing.assert_array_equal(nb, na)
+    assert any((n > 1).any() for _, _, n in out["table"]), "some macro steps ran several low-level steps"
