@@ -71,3 +71,33 @@ class EpisodeTable:
             e = int(np.flatnonzero(bad)[0])
             raise ValueError(f"episode {e} does not fit the bank: scene slot {int(scene[e])}, start node "
                              f"{int(self.start_node[e])}, goal node {int(self.goal_node[e])}, heading {int(heading[e])}")
+
+    def geodesic_agreement(self, bank) -> dict:
+        """How the bank's graph distances agree with the dataset's geodesics, over the episodes
+        whose file gives one.
+
+        SoundSpaces measures ``geodesic_distance`` on the scene's navmesh; SPLT, SNAT and the rest
+        here measure shortest paths on the 4-connected grid graph (``SceneBank.dist`` x
+        ``grid_size``). A grid path is never much shorter than the navmesh's (points sit on the
+        mesh) and can be up to sqrt(2) longer on diagonals; a ratio far outside [0.9, 1.5], or
+        many episodes off by more than one grid step, means the graph does not match the scene
+        (another grid size, nodes lost to the largest-component cut). Returns
+        ``{"episodes", "with_geodesic", "ratio_median", "ratio_p5", "ratio_p95",
+        "within_one_step"}`` (ratios graph / file; NaN when no episode has a positive geodesic).
+        """
+        scene = np.asarray(self.scene)
+        hops = np.asarray(bank.dist)[scene, np.asarray(self.start_node), np.asarray(self.goal_node)]
+        step = np.asarray(bank.grid_size, np.float64)[scene]
+        graph = hops.astype(np.float64) * step
+        file = np.asarray(self.geodesic, np.float64)
+        ok = np.isfinite(file) & (file > 0)
+        ratio = graph[ok] / file[ok]
+        nan = float("nan")
+        return {
+            "episodes": self.num_episodes,
+            "with_geodesic": int(ok.sum()),
+            "ratio_median": float(np.median(ratio)) if ratio.size else nan,
+            "ratio_p5": float(np.percentile(ratio, 5)) if ratio.size else nan,
+            "ratio_p95": float(np.percentile(ratio, 95)) if ratio.size else nan,
+            "within_one_step": float(np.mean(np.abs(graph[ok] - file[ok]) <= step[ok] + 1e-6)) if ratio.size else nan,
+        }
