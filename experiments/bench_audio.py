@@ -40,10 +40,10 @@ import numpy as np
 
 from bench_env import bench_jax
 from fsaavn_jax.audio.acoustics import room_tails
+from fsaavn_jax.audio.placeholder import placeholder_spectrogram
 from fsaavn_jax.audio.spectrogram import num_stft_frames, spectrogram_shape
 from fsaavn_jax.audio.tap_bank import RENDER_CHUNK, procedural_audio_bank
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
-from fsaavn_jax.scenes.placeholder import placeholder_spectrogram
 from fsaavn_jax.scenes.sets import SAMPLE_RATE, load_procedural
 
 

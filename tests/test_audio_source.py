@@ -116,13 +116,13 @@ def test_swap_rebuilds_the_placeholder_from_the_new_bank(small):
 
 
 def test_one_spectrogram_shape(replica):
-    """``audio.spectrogram.spectrogram_shape`` owns the shape; the scene, the env, the placeholder and
-    the recipe itself agree with it at both rates."""
+    """``audio.spectrogram.spectrogram_shape`` owns the shape; the scene's rate, the env, the placeholder
+    and the recipe itself agree with it at both rates."""
     for family, frames in (("replica", 69), ("mp3d", 26)):
         scenes = builtin_scenes(family, image_size=IMG)
         rate = scenes[0].sample_rate
         shape = spectrogram_shape(rate)
-        assert shape == observation_shape(rate) == scenes[0].spectrogram_shape == (65, frames, 2)
+        assert shape == observation_shape(rate) == (65, frames, 2)
         env = AVNavEnv(SceneBank.stack(scenes))
         assert env.observation_space().spaces["spectrogram"].shape == shape
         out = env.default_params.audio.spectrogram(*(jnp.int32(0),) * 5)

@@ -167,8 +167,7 @@ def test_placeholder_tables_have_contract_shapes_and_ranges():
     assert s.depth.shape == (n, 4, 16, 16, 1) and s.depth.dtype == np.float32
     assert 0 <= s.depth.min() and s.depth.max() <= 1
     assert s.rgb.shape == (n, 4, 16, 16, 3) and s.rgb.dtype == np.uint8
-    assert s.spectrogram_shape == (65, 69, 2)
-    assert builtin_scenes("mp3d", image_size=8)[0].spectrogram_shape == (65, 26, 2)
+    assert s.sample_rate == 44100 and builtin_scenes("mp3d", image_size=8)[0].sample_rate == 16000
     # Facing a wall one node ahead shows nearer depth at the image centre than facing a long run.
     run_ahead = np.array([_run(s.neighbors, i, h) for i in range(n) for h in range(4)]).reshape(n, 4)
     centre = s.depth[:, :, 8, 8, 0]

@@ -32,7 +32,7 @@ import jax
 
 from fsaavn_jax.audio.spectrogram import spectrogram_shape
 
-if TYPE_CHECKING:  # the scenes layer imports this module (Scene.spectrogram_shape)
+if TYPE_CHECKING:  # for annotations only
     from fsaavn_jax.scenes.scene import SceneBank
 
 # SoundSpaces convolves the source clip with the RIR and keeps the first second.

@@ -14,6 +14,7 @@ import numpy as np
 
 from fsaavn_jax.audio.acoustics import Acoustics, render_binaural_np
 from fsaavn_jax.audio.placeholder import PLACEHOLDER_LEVEL, placeholder_sound_template
+from fsaavn_jax.audio.source import observation_shape
 from fsaavn_jax.audio.spectrogram import HOP_LENGTH, N_FFT, WIN_LENGTH, periodic_hann
 from fsaavn_jax.conventions import FORWARD, LEFT, RIGHT, STOP
 from fsaavn_jax.envs.avnav import (
@@ -161,10 +162,10 @@ class ReferenceEnv:
         if self.modality in ("rgb", "rgbd"):
             obs["rgb"] = scene.rgb[st.agent_node, st.heading]
         if self.hearing == "deaf":  # the vision-only control hears nothing
-            obs["spectrogram"] = np.zeros(scene.spectrogram_shape, np.float32)
+            obs["spectrogram"] = np.zeros(observation_shape(scene.sample_rate), np.float32)
         elif self.acoustics is None:
             gain = scene.binaural_gain[st.agent_node, st.heading, st.target_node]  # [2]
-            template = placeholder_sound_template(scene.spectrogram_shape[1])
+            template = placeholder_sound_template(observation_shape(scene.sample_rate)[1])
             obs["spectrogram"] = template[:, :, None] * np.log1p(PLACEHOLDER_LEVEL * gain)[None, None, :]
         else:
             ac = self.acoustics[st.scene_idx]

@@ -15,9 +15,6 @@ from __future__ import annotations
 
 import numpy as np
 
-# Re-exported for experiments/bench_audio.py, which still imports the placeholder spectrogram from
-# here; it lives in audio/placeholder.py.
-from fsaavn_jax.audio.placeholder import placeholder_spectrogram  # noqa: F401
 from fsaavn_jax.conventions import NUM_HEADINGS
 
 CAMERA_HEIGHT = 1.25  # metres, the SoundSpaces camera height

@@ -33,8 +33,8 @@ import scipy.sparse
 import scipy.sparse.csgraph
 from flax import struct
 
-from fsaavn_jax.audio.source import observation_shape
 from fsaavn_jax.conventions import HEADING_STEPS, NUM_HEADINGS, TURN_BACK
+from fsaavn_jax.scenes import placeholder
 
 # Padding value of ``dist``/``action_dist`` for padded nodes: larger than any real distance, and far
 # from int32 overflow when a few are added together.
@@ -94,11 +94,6 @@ class Scene:
     def image_shape(self) -> tuple[int, int]:
         return tuple(self.depth.shape[2:4])
 
-    @property
-    def spectrogram_shape(self) -> tuple[int, int, int]:
-        """(65, F, 2), the audio observation's shape at this scene's rate (``audio.source.observation_shape``)."""
-        return observation_shape(self.sample_rate)
-
     @classmethod
     def from_graph(
         cls,
@@ -135,8 +130,6 @@ class Scene:
             self-loop edges, edges that are not one grid step in one of the 4 directions, fewer than
             two connected nodes, or tables of the wrong shape, dtype or range.
         """
-        from fsaavn_jax.scenes import placeholder  # the placeholders build on this module
-
         positions, edges, cells = _checked_graph(positions, edges, grid_size, name)
         n_in = positions.shape[0]
         keep = _largest_component(edges, n_in, name)
