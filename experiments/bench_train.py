@@ -84,7 +84,7 @@ from fsaavn_jax.models.encoders import phase_chain_default
 from fsaavn_jax.models.policy import ActorCritic, apply_in_chunks
 from fsaavn_jax.ppo import PPOConfig, make_train, policy_config_for, shard_runner
 from fsaavn_jax.scenes import SceneBank, builtin_scenes, load_procedural
-from fsaavn_jax.scenes.soundspaces import subscene
+from fsaavn_jax.data.soundspaces import subscene
 from runtime_flags import MALLOC_TUNABLES, describe, peer_env
 
 

@@ -44,7 +44,7 @@ from fsaavn_jax.ppo import Hyperparams, PPOConfig, make_train, policy_config_for
 from fsaavn_jax.run_files import read_json
 from fsaavn_jax.scenes import SceneBank, builtin_scenes, from_ascii
 from fsaavn_jax.scenes.sets import ENVS, load_procedural
-from fsaavn_jax.scenes.soundspaces import load_soundspaces
+from fsaavn_jax.data.soundspaces import load_soundspaces
 from fsaavn_jax.sweep import FLOAT_FIELDS, is_sweep_dir, parse_sweep, read_sweep
 
 
@@ -137,8 +137,8 @@ class TrainConfig:
     max_grad_norm: float = _ppo_flag("max_grad_norm")
     gamma: float = _ppo_flag("gamma")
     gae_lambda: float = _ppo_flag("gae_lambda")
-    anneal_lr: bool = _ppo_flag("anneal_lr")
-    anneal_clip: bool = _ppo_flag("anneal_clip")
+    anneal_lr: bool | None = _ppo_flag("anneal_lr")
+    anneal_clip: bool | None = _ppo_flag("anneal_clip")
     encoder_chunk: int = _ppo_flag("encoder_chunk")
     image_size: int | None = _field(None, "side of the egocentric views (paper: 128)")
     vit_weights: str | None = _field(None, "local ViT-Ti/16 224px .npz (vit_jax naming, never downloaded) that "
@@ -192,6 +192,8 @@ def resolve(config: TrainConfig) -> TrainConfig:
     values = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
     if values["agent"] in agents.WAYPOINT_AGENTS and values["distance_reward_scale"] is None:
         values["distance_reward_scale"] = agents.DISTANCE_REWARD_SCALE[values["agent"]]  # their train yamls' 0.25
+    for k in ("anneal_lr", "anneal_clip"):  # the agent's (agents.LINEAR_DECAY: on for the baselines, their yamls)
+        values[k] = agents.LINEAR_DECAY[values["agent"]] if values[k] is None else values[k]
     for k, v in fill.items():
         if values[k] is None:
             values[k] = v

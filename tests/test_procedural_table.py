@@ -18,7 +18,7 @@ from fsaavn_jax.cli_errors import UsageError
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
 from fsaavn_jax.envs.avnav import sample_draws
 from fsaavn_jax.scenes import SceneBank, sets
-from fsaavn_jax.scenes import soundspaces as ss
+from fsaavn_jax.data import soundspaces as ss
 
 IMG = 16
 SPLIT, SUBSET = "unheard", "val"  # 11 sounds: several, so the sound axis is checked, and cheap

@@ -142,7 +142,7 @@ def test_read_only_out_mount_is_one_line(capsys):
 
 def _soundspaces_layout(tmp_path, keep_rirs=True):
     from fsaavn_jax.scenes import sets
-    from fsaavn_jax.scenes import soundspaces as ss
+    from fsaavn_jax.data import soundspaces as ss
 
     ps = ss.subscene(sets.load_procedural("mp3d", "train", image_size=64, indices=[0])[0], 8)
     ss.export_soundspaces(ps, tmp_path / "data", "mp3d", sounds=("telephone",))

@@ -21,8 +21,8 @@ from fsaavn_jax.audio.spectrogram import binaural_spectrogram
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
 from fsaavn_jax.envs.avnav import NUM_DRAWS, EnvParams
 from fsaavn_jax.scenes import SceneBank, sets
-from fsaavn_jax.scenes import soundspaces as ss
-from fsaavn_jax.scenes.soundspaces import SoundSpacesError, export_soundspaces, load_soundspaces
+from fsaavn_jax.data import soundspaces as ss
+from fsaavn_jax.data.soundspaces import SoundSpacesError, export_soundspaces, load_soundspaces
 
 IMG = 16
 

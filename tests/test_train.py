@@ -231,7 +231,7 @@ def test_build_env_serves_rendered_audio_of_the_sound_split():
 def test_smoke_run_on_soundspaces_layout(tmp_path, capsys):
     """--scenes soundspaces --data-dir: train on an exported piece of a procedural scene."""
     from fsaavn_jax.scenes import sets
-    from fsaavn_jax.scenes import soundspaces as ss
+    from fsaavn_jax.data import soundspaces as ss
 
     # 64 px: the SoundSpaces visual CNN needs at least 64 x 64 views.
     ps = ss.subscene(sets.load_procedural("mp3d", "train", image_size=64, indices=[0])[0], 8)

@@ -1,6 +1,6 @@
 """Dense spectrogram tables: the audio source for scenes that come with measured binaural RIRs.
 
-SoundSpaces (and the SoundSpaces loader, ``scenes/soundspaces.py``) gives one binaural room impulse
+SoundSpaces (and the SoundSpaces loader, ``data/soundspaces.py``) gives one binaural room impulse
 response per (receiver node, heading, source node). The observation of a sound is
 
     binaural_spectrogram(fftconvolve(clip, rir[:, ear])[:T])        (docs/design.md, "The audio-source interface")

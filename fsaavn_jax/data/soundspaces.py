@@ -11,6 +11,8 @@ Layout (under ``data_dir``, as SoundSpaces' ``soundspaces/README.md`` describes 
 
 ``load_soundspaces`` reads it into a ``SceneBank`` plus a ``SpectrogramTable`` audio source;
 ``export_soundspaces`` writes any ``Scene`` (procedural ones with their physically based RIRs) into it.
+It belongs to the data layer (``fsaavn_jax/data``), not to ``scenes/``, because it builds both the
+scenes and their audio; ``data.load(env, split, "soundspaces", ...)`` is how runs call it.
 
 Conventions (facts from facebookresearch/sound-spaces; the tests check each mapping on a hand-made
 graph, ``tests/test_soundspaces.py``):
@@ -58,16 +60,20 @@ import sys
 import time
 import warnings
 import zlib
+from collections import deque
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+import jax
 import numpy as np
 import scipy.io.wavfile
 import scipy.signal
 import scipy.sparse
 import scipy.sparse.csgraph
 
+from fsaavn_jax.audio import acoustics, head
 from fsaavn_jax.audio import sounds as sound_lib
+from fsaavn_jax.audio.spectrogram import binaural_spectrogram
 from fsaavn_jax.audio.spectrogram_table import (
     DTYPES,
     TABLE_VERSION,
@@ -81,6 +87,7 @@ from fsaavn_jax.audio.spectrogram_table import (
 from fsaavn_jax.conventions import NUM_HEADINGS
 from fsaavn_jax.scenes.episodes import EpisodeTable
 from fsaavn_jax.scenes.scene import Scene, SceneBank, SceneError
+from fsaavn_jax.scenes.sets import ProceduralScene, default_cache_dir, load_procedural
 
 
 class SoundSpacesError(SceneError):
@@ -728,7 +735,7 @@ def load_scene(data_dir, dataset: str, scene: str, clips: np.ndarray, sound_name
     rirs = index_rirs(folder, ids)
     mask = rirs.pair_mask
     T = clips.shape[1]
-    root = Path(cache_dir) if cache_dir is not None else _default_cache_dir()
+    root = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     paths, keys, cached = [], [], {}
     for j, name in enumerate(sound_names):
         key = _table_key(dataset, scene, ids, rirs, clips[j], dtype)
@@ -798,12 +805,6 @@ def load_scene(data_dir, dataset: str, scene: str, clips: np.ndarray, sound_name
                             empty_files=int(rirs.empty.sum() + bad[0]), unreadable_files=int(bad[1]))
     return (sc, table, stats, dropped_nodes, graph.dropped_edges, len(sound_names) - len(todo), len(todo),
             ep_rows, ep_skipped)
-
-
-def _default_cache_dir() -> Path:
-    from fsaavn_jax.scenes.sets import default_cache_dir
-
-    return default_cache_dir()
 
 
 def load_soundspaces(data_dir, env: str, split: str, *, sound_split: str = "telephone", image_size: int = 128,
@@ -890,8 +891,6 @@ def load_soundspaces(data_dir, env: str, split: str, *, sound_split: str = "tele
                                f"scenes can be played ({ep_skipped})")
     table_of_episodes = EpisodeTable.from_rows(ep_rows)
     table_of_episodes.check_matches(bank)
-    import jax
-
     report = LoadReport(
         dataset=env, split=split, sound_split=sound_split, episodes_split=episodes.split_dir, scenes=names,
         nodes=[s.num_nodes for s in out_scenes], sounds=list(sound_names),
@@ -913,8 +912,6 @@ def _procedural_rir_fn(ps, num_samples: int) -> Callable[[int, int, int], np.nda
     ``render_binaural_np`` renders ``h_direct * x + h_low * LP(x)``; LP is linear and time
     invariant, so that equals ``(h_direct + LP(h_low)) * x``: one RIR per ear.
     """
-    from fsaavn_jax.audio import acoustics, head
-
     ac = acoustics.scene_acoustics(ps.plan, ps.scene, num_samples=max(num_samples, ps.scene.sample_rate))
     b, a = head.head_shadow_lowpass(ps.scene.sample_rate)
 
@@ -1074,10 +1071,6 @@ def _write_json_gz(path: Path, obj) -> None:
 def subscene(ps, num_nodes: int, start: int = 0):
     """The first ``num_nodes`` nodes of a ProceduralScene reached breadth first from ``start``, as a
     ProceduralScene on the same floor plan (small exports for tests and measurements)."""
-    from collections import deque
-
-    from fsaavn_jax.scenes.sets import ProceduralScene
-
     sc = ps.scene
     seen, queue = [int(start)], deque([int(start)])
     while queue and len(seen) < num_nodes:
@@ -1124,8 +1117,6 @@ def main(argv=None) -> None:
                         "scipy convolution of the WAV files")
     a = p.parse_args(argv)
     if a.cmd == "export":
-        from fsaavn_jax.scenes.sets import load_procedural
-
         for ps in load_procedural(a.env, a.split, image_size=a.image_size, indices=a.indices):
             if a.nodes:
                 ps = subscene(ps, a.nodes)
@@ -1148,8 +1139,6 @@ def main(argv=None) -> None:
 
 def _check_pairs(data_dir, env, scene, node_ids, bank, source, sound, k, seed=0) -> None:
     """Print the table's largest error over k random pairs of slot 0 against float64 references."""
-    from fsaavn_jax.audio.spectrogram import binaural_spectrogram
-
     sr = DATASETS[env].sample_rate
     clip = load_clips(data_dir, [sound], sr)[0].astype(np.float64)
     folder = rir_folder(data_dir, env, scene)

@@ -5,7 +5,7 @@ episode, the agent's start position and rotation, the goal (here the moving targ
 sound and the geodesic distance between start and goal. Comparing with SoundSpaces, CMHM or the
 paper needs exactly those episodes: the uniform generator of ``envs/avnav.py`` draws others. An
 ``EpisodeTable`` carries them into the compiled program as data (changing the table does not
-recompile as long as its length stays the same); ``scenes/soundspaces.py`` builds it from the
+recompile as long as its length stays the same); ``data/soundspaces.py`` builds it from the
 files.
 """
 

@@ -272,7 +272,7 @@ def load_scenes(env: str, split: str, source: str = "procedural", cache_dir=None
       env: "replica" or "mp3d".
       split: "train", "val" or "test" ("all" for every scene).
       source: "procedural" (these scenes), "soundspaces" (the SoundSpaces download in ``data_dir``,
-        see ``scenes/soundspaces.py``), or "auto" (SoundSpaces when ``data_dir`` or
+        see ``data/soundspaces.py``), or "auto" (SoundSpaces when ``data_dir`` or
         ``$SOUNDSPACES_DATA`` holds its ``metadata/`` folder, else the procedural scenes with a
         one-line notice on stderr).
       cache_dir, image_size, indices, num_scenes, progress: see ``load_procedural``.
@@ -298,7 +298,7 @@ def load_scenes(env: str, split: str, source: str = "procedural", cache_dir=None
         if data_dir is None:
             raise FileNotFoundError("source='soundspaces' needs data_dir (or $SOUNDSPACES_DATA): the folder holding "
                                     "metadata/, binaural_rirs/, scene_observations/, sounds/ and datasets/")
-        from fsaavn_jax.scenes.soundspaces import load_soundspaces
+        from fsaavn_jax.data.soundspaces import load_soundspaces
 
         bank, _, _ = load_soundspaces(data_dir, env, split, image_size=image_size, num_scenes=num_scenes,
                                       max_nodes=max_nodes, num_slots=num_slots, progress=progress, **kwargs)

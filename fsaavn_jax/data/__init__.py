@@ -1,0 +1,7 @@
+"""The data layer: which scenes and which audio a run trains or evaluates on, assembled in one place.
+
+It sits above ``scenes/`` (the Scene contract and the scene sources that need no audio) and
+``audio/`` (the audio sources, which build on scenes), and imports both; neither imports it.
+``soundspaces.py`` is here because the SoundSpaces loader builds a SceneBank *and* its exact
+spectrogram tables from the same files.
+"""
