@@ -42,7 +42,8 @@ from bench_env import bench_jax
 from fsaavn_jax.audio.acoustics import room_tails
 from fsaavn_jax.audio.placeholder import placeholder_spectrogram
 from fsaavn_jax.audio.spectrogram import num_stft_frames, spectrogram_shape
-from fsaavn_jax.audio.tap_bank import RENDER_CHUNK, procedural_audio_bank
+from fsaavn_jax.audio.tap_bank import RENDER_CHUNK
+from fsaavn_jax.data import load as load_data
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
 from fsaavn_jax.scenes.sets import SAMPLE_RATE, load_procedural
 
@@ -190,7 +191,8 @@ def main():
                               "p10_s": round(float(np.percentile(rt60, 10)), 2),
                               "p90_s": round(float(np.percentile(rt60, 90)), 2), "max_s": round(float(rt60.max()), 2)}),
                   flush=True)
-        bank, taps = procedural_audio_bank(family, "train", "heard", image_size=args.image_size)
+        data = load_data(family, "train", "procedural", "heard", image_size=args.image_size)
+        bank, taps = data.bank, data.audio
         if "render" in args.parts:
             for b in args.batch:
                 ms, diff = bench_render_ab(bank, taps, b, args.repeats, args.chunk)
@@ -211,7 +213,7 @@ def main():
                                   "loadavg": [round(x, 2) for x in os.getloadavg()],
                                   "backend": jax.default_backend()}), flush=True)
         for fft_len in args.truncated_fft:
-            _, approx = procedural_audio_bank(family, "train", "heard", image_size=args.image_size, fft_len=fft_len)
+            approx = load_data(family, "train", "procedural", "heard", image_size=args.image_size, fft_len=fft_len).audio
             b = max(args.batch)
             ms, err, rt60_worst, ok = bench_truncated(bank, taps, approx, b, args.repeats)
             print(json.dumps({"bench": "truncated", "family": family, "batch": b, "fft_len": fft_len,
@@ -237,13 +239,14 @@ def main():
                               "ms_per_step_rendered": round(1e3 / rendered, 3), "compile_s": round(compile_s, 2)}),
                   flush=True)
             del env
-        del bank, taps
+        del bank, taps, data
         if "memory" not in args.parts:
             continue
         for split in ("train", "val", "test"):
             for sound_split in ("telephone", "heard", "unheard"):
                 t0 = time.perf_counter()
-                bank, taps = procedural_audio_bank(family, split, sound_split, image_size=args.image_size)
+                data = load_data(family, split, "procedural", sound_split, image_size=args.image_size)
+                bank, taps = data.bank, data.audio
                 load_s = time.perf_counter() - t0
                 slots, nodes = bank.node_mask.shape
                 _, frames, _ = spectrogram_shape(taps.num_samples)
@@ -256,7 +259,7 @@ def main():
                     "dense_f16_tables_one_sound_MB": round(slots * nodes * 4 * nodes * 65 * frames * 2 * 2 / 1e6),
                     "load_s": round(load_s, 1),
                 }), flush=True)
-                del bank, taps
+                del bank, taps, data
 
 
 if __name__ == "__main__":

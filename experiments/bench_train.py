@@ -78,12 +78,13 @@ if __name__ == "__main__":
 import jax
 
 from fsaavn_jax.audio.procedural_table import procedural_host_table
-from fsaavn_jax.audio.tap_bank import procedural_audio_bank, procedural_tap_bank
+from fsaavn_jax.audio.tap_bank import procedural_tap_bank
+from fsaavn_jax.data import load as load_data
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
 from fsaavn_jax.models.encoders import phase_chain_default
 from fsaavn_jax.models.policy import ActorCritic, apply_in_chunks
 from fsaavn_jax.ppo import PPOConfig, make_train, policy_config_for, shard_runner
-from fsaavn_jax.scenes import SceneBank, builtin_scenes, load_procedural
+from fsaavn_jax.scenes import SceneBank, load_procedural
 from fsaavn_jax.data.soundspaces import subscene
 from runtime_flags import MALLOC_TUNABLES, describe, peer_env
 
@@ -234,10 +235,12 @@ def main():
                   flush=True)
 
     if args.scenes == "builtin":
-        bank, audio = SceneBank.stack(builtin_scenes("replica", image_size=args.image_size)), None
+        data = load_data("replica", "train", "builtin", image_size=args.image_size)
+        bank, audio = data.bank, data.audio
     elif args.audio == ["render"] and args.max_nodes is None:
-        bank, audio = procedural_audio_bank("replica", "train", "telephone", image_size=args.image_size,
-                                            num_scenes=args.num_scenes)
+        data = load_data("replica", "train", "procedural", "telephone", image_size=args.image_size,
+                         num_scenes=args.num_scenes)
+        bank, audio = data.bank, data.audio
     else:
         scenes = load_procedural("replica", "train", image_size=args.image_size, num_scenes=args.num_scenes)
         if args.max_nodes:

@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bench_audio import bench_render, median_ms
-from fsaavn_jax.audio.tap_bank import procedural_audio_bank
+from fsaavn_jax.data import load as load_data
 from fsaavn_jax.models.encoders import (CNNEncoder, audio_cnn_layers, conv_output_dim, im2col_conv_cnhw,
                                        im2col_conv_from_phase, im2col_conv_to_phase, native_conv,
                                        next_blocks, phase_chainable, visual_cnn_layers)
@@ -229,7 +229,8 @@ def conv_layers(steps, envs, repeats):
 
 
 def audio_ms(repeats):
-    bank, taps = procedural_audio_bank("replica", "train", "telephone", image_size=32)
+    data = load_data("replica", "train", "procedural", "telephone", image_size=32)
+    bank, taps = data.bank, data.audio
     return bench_render(bank, taps, 16, repeats)[0]
 
 

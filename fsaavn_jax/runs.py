@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import sys
 import time
 from typing import Any
 
@@ -32,9 +31,8 @@ from fsaavn_jax import agents, config_check
 from fsaavn_jax.agents import AGENTS
 from fsaavn_jax.audio.sounds import SPLITS as SOUND_SPLITS
 from fsaavn_jax.audio.spectrogram_table import DTYPES as TABLE_DTYPES
-from fsaavn_jax.audio.tap_bank import procedural_tap_bank
 from fsaavn_jax.checkpoint import CheckpointError, Checkpointer
-from fsaavn_jax.cli_errors import UsageError
+from fsaavn_jax.data import load as load_data
 from fsaavn_jax.envs import AVNavEnv, EnvConfig, EnvParams
 from fsaavn_jax.envs.avnav import HEARINGS, MODALITIES
 from fsaavn_jax.models.fusion import FUSIONS
@@ -42,9 +40,7 @@ from fsaavn_jax.models.policy import ENCODERS, ActorCritic
 from fsaavn_jax.ppo import FLAGS as PPO_FLAGS
 from fsaavn_jax.ppo import Hyperparams, PPOConfig, make_train, policy_config_for
 from fsaavn_jax.run_files import read_json
-from fsaavn_jax.scenes import SceneBank, builtin_scenes, from_ascii
-from fsaavn_jax.scenes.sets import ENVS, load_procedural
-from fsaavn_jax.data.soundspaces import load_soundspaces
+from fsaavn_jax.scenes.sets import ENVS
 from fsaavn_jax.sweep import FLOAT_FIELDS, is_sweep_dir, parse_sweep, read_sweep
 
 
@@ -174,16 +170,6 @@ class TrainConfig:
 
 CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(TrainConfig))
 
-# The tiny preset's room: small enough that a policy learns to catch the target in minutes.
-TINY_ROOM = """
-#######
-#.....#
-#.....#
-#.....#
-#######
-"""
-
-
 def resolve(config: TrainConfig) -> TrainConfig:
     """Fill every ``None`` field from the preset (and the paper's per-env values)."""
     fill = dict(PRESETS[config.preset])
@@ -220,86 +206,24 @@ def build_env(config: TrainConfig, scene_split: str = "train", sound_subset: str
 
     ``sound_subset`` (train, val or test) picks the sounds of ``config.split`` that episodes draw
     from; it defaults to ``scene_split``. Training uses ("train", "train"); evaluation on the test
-    scenes with unheard sounds uses ("test", "test").
+    scenes with unheard sounds uses ("test", "test"). The scenes and their audio are
+    ``data.load``'s (the tiny preset is its "tiny" source, whatever ``--scenes`` says).
     """
-    sound_subset = sound_subset or scene_split
-    episodes = None  # a dataset's episodes (SoundSpaces); other sources draw their starts uniformly
-    if config.preset == "tiny":
-        rate = 44100 if config.env == "replica" else 16000
-        scenes = [from_ascii(TINY_ROOM, grid_size=1.0, name="tiny_room", sample_rate=rate,
-                             image_size=config.image_size)]
-        bank, audio, where = SceneBank.stack(scenes), None, "tiny_room (text map, placeholder views and audio)"
-    elif config.scenes == "builtin":
-        scenes = builtin_scenes(config.env, image_size=config.image_size)
-        bank, audio = SceneBank.stack(scenes), None
-        where = f"{len(scenes)} built-in text maps (placeholder views and audio)"
-    elif config.scenes == "soundspaces" or (config.scenes == "auto" and soundspaces_dir(config) is not None):
-        data_dir = soundspaces_dir(config)
-        if config.audio == "table":  # --scenes auto found data: config_check could not know
-            raise UsageError("--audio table applies to procedural scenes; SoundSpaces data is served from its own "
-                             "tables (use --audio render, the default, or --scenes procedural)")
-        if data_dir is None:
-            raise FileNotFoundError("--scenes soundspaces needs --data-dir PATH (or $SOUNDSPACES_DATA): the folder "
-                                    "holding metadata/, binaural_rirs/, scene_observations/, sounds/ and datasets/")
-        if sound_subset != scene_split:
-            raise ValueError("SoundSpaces episodes fix the sounds of each split: the sound subset must be the "
-                             f"scene split, got {sound_subset!r} for {scene_split!r}")
-        bank, audio, report = load_soundspaces(data_dir, config.env, scene_split, sound_split=config.split,
-                                               image_size=config.image_size, num_scenes=config.num_scenes,
-                                               progress=True)
-        scenes = report.scene_objects
-        missing = sum(report.missing_rir_pairs.values())
-        total = sum(a.total_pairs for a in report.audio.values())
-        if total and missing == total:  # every sound would be silence: nothing to navigate by
-            raise ValueError(f"{data_dir}: all {total} RIR pairs of the {config.env} {scene_split} scenes are missing "
-                             "(binaural_rirs/ holds none of them; see docs/soundspaces.md)")
-        for name, a in report.audio.items():
-            if a.total_pairs and a.missing_pairs == a.total_pairs:
-                print(f"warning: {data_dir}: scene {name} has none of its {a.total_pairs} RIR pairs (silent there)",
-                      file=sys.stderr)
-        # Resets play the split's own episodes (SoundSpaces' starts, goals and sounds), not uniform draws.
-        episodes = report.episode_table
-        where = (f"{int(bank.scene_mask.sum())} SoundSpaces {config.env} {scene_split} scenes from {data_dir}, "
-                 f"{audio.num_sounds} sound(s), {episodes.num_episodes} dataset episodes; RIR pairs missing "
-                 f"(masked): {missing}")
-    else:
-        if config.scenes == "auto":
-            print(f"fsaavn_jax: no SoundSpaces data (--data-dir or $SOUNDSPACES_DATA); using the procedural "
-                  f"{config.env} scenes", file=sys.stderr)
-        procedural = load_procedural(config.env, scene_split, image_size=config.image_size,
-                                     num_scenes=config.num_scenes, progress=True)
-        scenes = [p.scene for p in procedural]
-        bank = SceneBank.stack(scenes)
-        if config.audio == "table":  # issue 14: precomputed spectrograms (audio/procedural_table.py)
-            from fsaavn_jax.audio.procedural_table import procedural_host_table
-
-            audio = procedural_host_table(procedural, bank, config.split, sound_subset, progress=True,
-                                          dtype=getattr(config, "table_dtype", "uint8"))
-        else:
-            audio = procedural_tap_bank(procedural, bank, config.split, sound_subset)
-        where = (f"{int(bank.scene_mask.sum())} procedural {config.env} {scene_split} scenes, "
-                 f"{audio.num_sounds} {config.split}/{sound_subset} sound(s), "
-                 f"{'precomputed (table)' if config.audio == 'table' else 'rendered'} binaural audio")
+    data = load_data(config.env, scene_split, "tiny" if config.preset == "tiny" else config.scenes, config.split,
+                     sound_subset=sound_subset or scene_split, audio=config.audio, image_size=config.image_size,
+                     num_scenes=config.num_scenes, data_dir=config.data_dir,
+                     table_dtype=getattr(config, "table_dtype", "uint8"), progress=True)
+    where = data.description
     if config.hearing == "deaf":
         where += "; deaf: the agent's spectrogram is all zeros"
     # "cmhm" is the soundspaces form at its own scale (resolve filled distance_reward_scale in).
     form = "paper" if config.reward == "paper" else "soundspaces"
-    env = AVNavEnv(bank, EnvConfig(modality=config.modality, reward=form, hearing=config.hearing))
+    env = AVNavEnv(data.bank, EnvConfig(modality=config.modality, reward=form, hearing=config.hearing))
     env_params = env.default_params.replace(max_steps=config.max_episode_steps, p_move=config.p_move,
-                                            distance_reward_scale=config.distance_reward_scale, audio=audio,
-                                            episodes=episodes)
+                                            distance_reward_scale=config.distance_reward_scale, audio=data.audio,
+                                            episodes=data.episodes)
     env, env_params = agents.wrap_env(config.agent, config.env, env, env_params)  # a waypoint agent's wrapper
-    return (env, env_params, where, scenes) if with_scenes else (env, env_params, where)
-
-
-def soundspaces_dir(config: TrainConfig) -> str | None:
-    """The SoundSpaces data root to use: ``--data-dir``, else ``$SOUNDSPACES_DATA``, if it has metadata/."""
-    path = config.data_dir or os.environ.get("SOUNDSPACES_DATA")
-    if path is None:
-        return None
-    if config.scenes == "auto" and not os.path.isdir(os.path.join(path, "metadata")):
-        return None
-    return path
+    return (env, env_params, where, list(data.scenes)) if with_scenes else (env, env_params, where)
 
 
 def build(config: TrainConfig):

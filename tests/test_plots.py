@@ -13,7 +13,7 @@ from PIL import Image
 
 from fsaavn_jax.analysis import plots
 from fsaavn_jax.scenes import from_ascii
-from fsaavn_jax.runs import TINY_ROOM
+from fsaavn_jax.data import TINY_ROOM
 
 
 @pytest.fixture(scope="module")

@@ -19,6 +19,7 @@ from fsaavn_jax.envs import AVNavEnv, EnvConfig
 from fsaavn_jax.envs.avnav import sample_draws
 from fsaavn_jax.scenes import SceneBank, sets
 from fsaavn_jax.data import soundspaces as ss
+from fsaavn_jax.data import sources as data_sources
 
 IMG = 16
 SPLIT, SUBSET = "unheard", "val"  # 11 sounds: several, so the sound axis is checked, and cheap
@@ -202,7 +203,7 @@ def test_flag_is_refused_where_the_scenes_have_their_own_audio(kw, what):
 
 
 def test_flag_is_refused_when_auto_finds_soundspaces_data(monkeypatch):
-    monkeypatch.setattr(runs, "soundspaces_dir", lambda config: "/some/soundspaces")
+    monkeypatch.setattr(data_sources, "soundspaces_dir", lambda data_dir, source: "/some/soundspaces")
     with pytest.raises(UsageError, match="^--audio table applies to procedural scenes"):
         runs.build_env(_config(audio="table"))
 

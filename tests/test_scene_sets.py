@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from fsaavn_jax.data import load as load_data
 from fsaavn_jax.envs import FORWARD, LEFT, AVNavEnv, EnvConfig
 from fsaavn_jax.scenes import SceneBank, sets
 from fsaavn_jax.scenes.procedural import GENERATOR_VERSION
@@ -32,7 +33,7 @@ def test_split_sizes_kinds_and_seeds():
     with pytest.raises(ValueError, match="unknown split"):
         sets.split_indices("replica", "dev")
     with pytest.raises(ValueError, match="unknown env"):
-        sets.load_scenes("gibson", "train")
+        load_data("gibson", "train")
 
 
 def test_generated_scene_is_deterministic_and_sized_like_its_family():
@@ -113,15 +114,16 @@ def test_default_cache_dir_follows_the_environment(monkeypatch, tmp_path):
 
 def test_auto_source_says_which(tmp_path, capsys, monkeypatch):
     monkeypatch.delenv("SOUNDSPACES_DATA", raising=False)
-    bank = sets.load_scenes("replica", "val", source="auto", cache_dir=tmp_path, image_size=4, indices=[1])
+    data = load_data("replica", "val", "auto", cache_dir=tmp_path, image_size=4, indices=[1], audio="placeholder")
     assert "procedural" in capsys.readouterr().err
-    assert bank.num_slots == 1
-    with pytest.raises(FileNotFoundError, match="data_dir"):
-        sets.load_scenes("replica", "val", source="soundspaces", cache_dir=tmp_path)
+    assert data.source == "procedural" and data.bank.num_slots == 1
+    with pytest.raises(FileNotFoundError, match="--data-dir"):
+        load_data("replica", "val", "soundspaces", cache_dir=tmp_path)
 
 
 def test_env_runs_on_a_procedural_bank(tmp_path):
-    bank = sets.load_scenes("replica", "train", cache_dir=tmp_path, image_size=IMG, indices=[0, 2])
+    bank = load_data("replica", "train", "procedural", cache_dir=tmp_path, image_size=IMG, indices=[0, 2],
+                     audio="placeholder").bank
     assert isinstance(bank, SceneBank) and bank.num_slots == 2 and bank.image_shape == (IMG, IMG)
     env = AVNavEnv(bank, EnvConfig(modality="rgbd"))
     params = env.default_params

@@ -14,7 +14,8 @@ import skimage.measure
 
 from fsaavn_jax.audio import acoustics as A
 from fsaavn_jax.audio import sounds
-from fsaavn_jax.audio.tap_bank import TapBank, procedural_audio_bank, split_clips
+from fsaavn_jax.audio.tap_bank import TapBank, split_clips
+from fsaavn_jax.data import load as load_data
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
 from fsaavn_jax.envs.avnav import sample_draws
 from fsaavn_jax.envs.reference import ReferenceEnv, spectrogram_np
@@ -33,7 +34,8 @@ def librosa_spectrogram(wave: np.ndarray) -> np.ndarray:
 @pytest.fixture(scope="module", params=["replica", "mp3d"])
 def procedural_audio(request):
     env = request.param
-    bank, taps = procedural_audio_bank(env, "train", "heard", image_size=16, num_scenes=2)
+    data = load_data(env, "train", "procedural", "heard", image_size=16, num_scenes=2)
+    bank, taps = data.bank, data.audio
     scenes = load_procedural(env, "train", image_size=16, num_scenes=2)
     acoustics = [A.scene_acoustics(p.plan, p.scene) for p in scenes]
     return env, bank, taps, scenes, acoustics
@@ -189,7 +191,8 @@ def test_mirrored_positions_give_mirrored_observations(rate):
 
 def test_episode_sounds_follow_the_split():
     """Each episode's sound is uniform over the split's clips (chi-square) and only from them."""
-    bank, taps = procedural_audio_bank("mp3d", "test", "unheard", image_size=16, num_scenes=1)
+    data = load_data("mp3d", "test", "procedural", "unheard", image_size=16, num_scenes=1)
+    bank, taps = data.bank, data.audio
     assert taps.sound_names == tuple(sounds.split_sounds("unheard", "test")) and taps.num_sounds == 18
     env = AVNavEnv(bank, EnvConfig(modality="blind"))
     params = env.default_params.replace(audio=taps)
@@ -199,7 +202,7 @@ def test_episode_sounds_follow_the_split():
     chi2 = ((counts - 200.0) ** 2 / 200.0).sum()
     assert chi2 < 40.8  # 99.9th percentile of chi-square with 17 degrees of freedom
     # Telephone: one sound; the observation is rendered from it.
-    _, tel = procedural_audio_bank("mp3d", "test", "telephone", image_size=16, num_scenes=1)
+    tel = load_data("mp3d", "test", "procedural", "telephone", image_size=16, num_scenes=1).audio
     assert tel.sound_names == ("telephone",)
     want = np.fft.rfft(sounds.synthesize("telephone", 16000).astype(np.float64), n=A.fft_length(16000))
     np.testing.assert_allclose(np.asarray(tel.clip_spectra[0]), want, rtol=1e-5, atol=1e-5 * np.abs(want).max())
@@ -243,11 +246,9 @@ def test_swap_scenes_swaps_the_audio_with_them():
     """Chunks of a split served in turn: the audio source must travel with its scenes."""
     import chex
 
-    from fsaavn_jax.audio.tap_bank import procedural_audio_bank
-
     kw = dict(image_size=16, max_nodes=150, num_slots=1)
-    bank_a, taps_a = procedural_audio_bank("replica", "val", "telephone", indices=[0], **kw)
-    bank_b, taps_b = procedural_audio_bank("replica", "val", "telephone", indices=[1], **kw)
+    a, b = (load_data("replica", "val", "procedural", "telephone", indices=[i], **kw) for i in (0, 1))
+    (bank_a, taps_a), (bank_b, taps_b) = (a.bank, a.audio), (b.bank, b.audio)
     env = AVNavEnv(bank_a, EnvConfig(modality="blind"))
     params_a = env.default_params.replace(audio=taps_a)
     params_b = AVNavEnv.swap_scenes(params_a, bank_b, taps_b)
@@ -263,6 +264,6 @@ def test_swap_scenes_swaps_the_audio_with_them():
     assert not np.allclose(np.asarray(a), np.asarray(b)), "the other scene sounds different"
     with pytest.raises(ValueError, match="audio"):
         AVNavEnv.swap_scenes(params_a, bank_b)  # the old scenes' audio must not stay
-    _, heard = procedural_audio_bank("replica", "val", "heard", indices=[1], **kw)
+    heard = load_data("replica", "val", "procedural", "heard", indices=[1], **kw).audio
     with pytest.raises(ValueError, match="differs"):
         AVNavEnv.swap_scenes(params_a, bank_b, heard)

@@ -27,8 +27,6 @@ Padding follows ``SceneBank.stack``: scene slots and nodes past a scene's end ha
 from __future__ import annotations
 
 import functools
-import sys
-import time
 from typing import Sequence
 
 import jax
@@ -268,23 +266,3 @@ def procedural_tap_bank(scenes, bank: SceneBank, sound_split: str, sound_subset:
     taps = TapBank.stack(acoustics, clips, names, max_nodes=bank.max_nodes, num_slots=bank.num_slots, fft_len=fft_len)
     taps.check_matches(bank)
     return taps
-
-
-def procedural_audio_bank(env: str, scene_split: str, sound_split: str = "telephone", sound_subset: str | None = None,
-                          *, image_size: int = 128, num_scenes: int | None = None, indices=None, cache_dir=None,
-                          max_taps: int = DEFAULT_TAPS, max_nodes: int | None = None, num_slots: int | None = None,
-                          progress: bool = False, fft_len: int = 0) -> tuple[SceneBank, TapBank]:
-    """(SceneBank, TapBank) of the procedural ``env`` scenes of ``scene_split`` and the sounds of
-    (``sound_split``, ``sound_subset``, default ``scene_split``; "train" for the split "all")."""
-    from fsaavn_jax.scenes.sets import load_procedural
-
-    subset = sound_subset or ("train" if scene_split == "all" else scene_split)
-    scenes = load_procedural(env, scene_split, image_size=image_size, indices=indices, num_scenes=num_scenes,
-                             cache_dir=cache_dir, progress=progress)
-    bank = SceneBank.stack([p.scene for p in scenes], max_nodes=max_nodes, num_slots=num_slots)
-    t0 = time.perf_counter()
-    taps = procedural_tap_bank(scenes, bank, sound_split, subset, max_taps=max_taps, fft_len=fft_len)
-    if progress:
-        print(f"acoustics of {len(scenes)} {env} scenes in {time.perf_counter() - t0:.1f} s; audio resident "
-              f"{taps.nbytes / 1e6:.0f} MB ({taps.num_sounds} sound(s))", file=sys.stderr)
-    return bank, taps

@@ -5,3 +5,7 @@ It sits above ``scenes/`` (the Scene contract and the scene sources that need no
 ``soundspaces.py`` is here because the SoundSpaces loader builds a SceneBank *and* its exact
 spectrogram tables from the same files.
 """
+
+from fsaavn_jax.data.sources import AUDIO, SOURCES, TINY_ROOM, Data, load, soundspaces_dir
+
+__all__ = ["AUDIO", "SOURCES", "TINY_ROOM", "Data", "load", "soundspaces_dir"]

@@ -3,7 +3,7 @@
 from fsaavn_jax.conventions import NUM_HEADINGS
 from fsaavn_jax.scenes.ascii import builtin_scenes, from_ascii, parse_ascii
 from fsaavn_jax.scenes.scene import Scene, SceneBank, SceneError
-from fsaavn_jax.scenes.sets import CacheError, load_procedural, load_scenes
+from fsaavn_jax.scenes.sets import CacheError, load_procedural
 
 __all__ = [
     "CacheError",
@@ -14,6 +14,5 @@ __all__ = [
     "builtin_scenes",
     "from_ascii",
     "load_procedural",
-    "load_scenes",
     "parse_ascii",
 ]

@@ -1,7 +1,8 @@
 """The procedural scene sets (Replica-like and Matterport3D-like), their splits, and the disk cache.
 
-``load_scenes(env, split)`` returns a ``SceneBank`` of the split's scenes. The sets mirror the
-SoundSpaces datasets they stand in for:
+``load_procedural(env, split)`` returns the split's scenes with their floor plans (``data.load``
+stacks them into a ``SceneBank`` with their audio). The sets mirror the SoundSpaces datasets they
+stand in for:
 
 =========  ====  ==========  ===============  ===================  ===========
 env        grid  nodes       scenes           train / val / test   audio rate
@@ -41,7 +42,7 @@ from fsaavn_jax.scenes.procedural import (
     navigability_graph,
 )
 from fsaavn_jax.scenes.render import render_views, top_down_map
-from fsaavn_jax.scenes.scene import Scene, SceneBank
+from fsaavn_jax.scenes.scene import Scene
 
 ENVS = ("replica", "mp3d")
 SPLITS = ("train", "val", "test")
@@ -256,56 +257,6 @@ def load_procedural(env: str, split: str, *, image_size: int = 128, indices: Seq
                 write_cached_scene(path, ps)
         out.append(ps)
     return out
-
-
-_NOTICE_SHOWN = set()
-
-
-def load_scenes(env: str, split: str, source: str = "procedural", cache_dir=None, *, image_size: int = 128,
-                indices: Sequence[int] | None = None, num_scenes: int | None = None,
-                max_nodes: int | None = None, num_slots: int | None = None, progress: bool = False,
-                data_dir=None, **kwargs) -> SceneBank:
-    """The SceneBank of ``env``'s ``split`` (graphs and views; the audio comes separately, from
-    ``audio.tap_bank.procedural_audio_bank`` or ``soundspaces.load_soundspaces``).
-
-    Args:
-      env: "replica" or "mp3d".
-      split: "train", "val" or "test" ("all" for every scene).
-      source: "procedural" (these scenes), "soundspaces" (the SoundSpaces download in ``data_dir``,
-        see ``data/soundspaces.py``), or "auto" (SoundSpaces when ``data_dir`` or
-        ``$SOUNDSPACES_DATA`` holds its ``metadata/`` folder, else the procedural scenes with a
-        one-line notice on stderr).
-      cache_dir, image_size, indices, num_scenes, progress: see ``load_procedural``.
-      max_nodes, num_slots: passed to ``SceneBank.stack``. Fix ``max_nodes`` to the family's bound
-        (``FAMILIES[env]["nodes"][1]``) to swap chunks of a split without recompiling.
-
-    Memory: a bank holds ``S * N_max * 4 * image_size**2 * 7`` bytes of views (float32 depth and
-    uint8 RGB): 128 px mp3d train (59 slots padded to 257 nodes) is about 7 GB; use a smaller
-    ``image_size`` or ``indices`` chunks when that does not fit.
-    """
-    _check_env(env)
-    if source not in ("procedural", "auto", "soundspaces"):
-        raise ValueError(f"source must be 'procedural', 'auto' or 'soundspaces', got {source!r}")
-    data_dir = data_dir or os.environ.get("SOUNDSPACES_DATA")
-    if source == "auto":
-        found = data_dir is not None and os.path.isdir(os.path.join(data_dir, "metadata"))
-        source = "soundspaces" if found else "procedural"
-        if not found and (env, split) not in _NOTICE_SHOWN:
-            _NOTICE_SHOWN.add((env, split))
-            print(f"fsaavn_jax: no SoundSpaces {env} data (data_dir or $SOUNDSPACES_DATA); using procedural {env} "
-                  f"scenes ({split}, generator v{GENERATOR_VERSION})", file=sys.stderr)
-    if source == "soundspaces":
-        if data_dir is None:
-            raise FileNotFoundError("source='soundspaces' needs data_dir (or $SOUNDSPACES_DATA): the folder holding "
-                                    "metadata/, binaural_rirs/, scene_observations/, sounds/ and datasets/")
-        from fsaavn_jax.data.soundspaces import load_soundspaces
-
-        bank, _, _ = load_soundspaces(data_dir, env, split, image_size=image_size, num_scenes=num_scenes,
-                                      max_nodes=max_nodes, num_slots=num_slots, progress=progress, **kwargs)
-        return bank
-    scenes = load_procedural(env, split, image_size=image_size, indices=indices, num_scenes=num_scenes,
-                             cache_dir=cache_dir, progress=progress, **kwargs)
-    return SceneBank.stack([p.scene for p in scenes], max_nodes=max_nodes, num_slots=num_slots)
 
 
 def scene_nbytes(scene: Scene) -> int:
