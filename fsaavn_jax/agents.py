@@ -36,6 +36,12 @@ WAYPOINT_AGENTS = ("avwan", "cmhm")
 METHOD_NAMES = {"avwan": "AV-WaN", "cmhm": "CMHM"}
 # SoundSpaces' distance reward weight of each agent's train yaml (AV-WaN and Dav-Nav: 0.25; FSAAVN's Table 4: 1.0).
 DISTANCE_REWARD_SCALE = {"fsaavn": 1.0, "avwan": 0.25, "cmhm": 0.25}
+# Linear learning-rate and clip decay (ppo.PPOConfig's anneal_lr and anneal_clip, both together), the
+# default of --anneal-lr/--anneal-clip per agent: off in FSAAVN's Table 4; on in AV-WaN's train yamls
+# (sound-spaces ss_baselines/av_wan/config/audionav/*/train_*.yaml) and Dav-Nav's
+# (baselines/dav_nav/config/audionav/*/*/*/train_multiple.yaml): use_linear_lr_decay and
+# use_linear_clip_decay True. The schedule is ppo.linear_schedule.
+LINEAR_DECAY = {"fsaavn": False, "avwan": True, "cmhm": True}
 
 
 def map_config(agent: str, env_name: str) -> MapConfig:

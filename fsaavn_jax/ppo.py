@@ -20,8 +20,10 @@ One update (paper Algorithm 1, hyper-parameters of Table 4):
    initial GRU state with the stored ``first`` flags, so the replayed logits and values equal the
    rollout's before the first gradient step. Clipped surrogate (0.1), clipped value loss
    (coefficient 0.5), per-minibatch advantage normalisation, entropy bonus 0.02, Adam 2.5e-4
-   (eps 1e-5) after global-norm clipping at 0.5. Linear learning-rate and clip decay are
-   available and off, as in Table 4.
+   (eps 1e-5) after global-norm clipping at 0.5. Linear learning-rate and clip decay
+   (``anneal_lr``/``anneal_clip``, SoundSpaces' ``use_linear_lr_decay``/``use_linear_clip_decay``,
+   schedule in :func:`linear_schedule`) are available: off in Table 4, on for the waypoint
+   baselines (``agents.LINEAR_DECAY``).
 """
 
 from __future__ import annotations
@@ -70,8 +72,14 @@ class PPOConfig:
     lr: float = _flag(2.5e-4, "Adam learning rate (paper: 2.5e-4)", preset=True)
     adam_eps: float = 1e-5  # not a flag
     max_grad_norm: float = _flag(0.5, "global gradient-norm clip")
-    anneal_lr: bool = _flag(False, "linear learning-rate decay (off in Table 4)")
-    anneal_clip: bool = _flag(False, "linear clip decay (off in Table 4)")
+    # preset=True: the trainer flag defaults to None and runs.resolve fills in the agent's value
+    # (agents.LINEAR_DECAY: off for FSAAVN as in Table 4, on for AV-WaN and CMHM as their train yamls).
+    anneal_lr: bool = _flag(False, "linear learning-rate decay to 0 over the updates (SoundSpaces' use_linear_lr_decay; "
+                            "default: off for fsaavn as in Table 4, on for avwan and cmhm as their train yamls)",
+                            preset=True)
+    anneal_clip: bool = _flag(False, "linear clip decay to 0 over the updates (SoundSpaces' use_linear_clip_decay; "
+                              "default: off for fsaavn as in Table 4, on for avwan and cmhm as their train yamls)",
+                              preset=True)
     # Not a hyper-parameter: the PPO loss runs the encoders over chunks of this many samples,
     # recomputing their activations in the backward pass (0: all at once). Same values, less
     # memory, one more forward pass of the encoders (models.policy.apply_in_chunks).
@@ -185,6 +193,27 @@ def gae(rewards, values, dones, last_value, gamma: float, lam: float):
     return adv, adv + values
 
 
+def linear_schedule(ppo: PPOConfig, hp: Hyperparams, update) -> tuple[jax.Array, jax.Array]:
+    """(learning rate, clip range) of the update that starts with ``update`` (i32[]) updates done.
+
+    With ``anneal_lr``/``anneal_clip`` they follow SoundSpaces' trainer (``ss_baselines/av_wan`` and
+    Dav-Nav's ``ppo_trainer.py``, ``linear_decay(epoch, N) = 1 - epoch / N`` of
+    ``ss_baselines/common/utils.py``), with k = ``update`` and N = ``ppo.num_updates``:
+
+    * clip: ``clip_param * linear_decay(k, N)`` = ``clip_eps * (1 - k / N)``;
+    * learning rate: a ``LambdaLR`` of ``linear_decay`` whose ``step()`` runs at the *start* of every
+      update, before that update's optimizer steps, so update k runs at ``lr * (1 - (k + 1) / N)``:
+      one step ahead of the clip, and the last update (k = N - 1) at 0.
+
+    Otherwise ``hp.lr`` and ``hp.clip_eps``. ``N`` is this config's: a resume that extends
+    ``--num-updates`` stretches the rest of the schedule.
+    """
+    k = jnp.asarray(update, jnp.float32)
+    lr = hp.lr * (1.0 - (k + 1.0) / ppo.num_updates) if ppo.anneal_lr else hp.lr
+    clip_eps = hp.clip_eps * (1.0 - k / ppo.num_updates) if ppo.anneal_clip else hp.clip_eps
+    return lr, clip_eps
+
+
 def make_train(ppo: PPOConfig, env: AVNavEnv, env_params, policy: ActorCritic) -> Trainer:
     """Build the pure training functions for ``env`` (with ``env_params``) and ``policy``."""
     cfg = policy.config
@@ -198,10 +227,6 @@ def make_train(ppo: PPOConfig, env: AVNavEnv, env_params, policy: ActorCritic) -
 
     def env_params_of(hp: Hyperparams):
         return env_params.replace(p_move=hp.p_move, distance_reward_scale=hp.distance_reward_scale)
-
-    def decay(runner: RunnerState):
-        """1 at the first update, falling linearly towards 0 at ``num_updates`` (Table 4: unused)."""
-        return 1.0 - runner.update.astype(jnp.float32) / ppo.num_updates
 
     def apply(params, hp: Hyperparams, hidden, xs, chunk: int = 0):
         """The policy on (hidden f32[E,H], (obs [T,E,...], first bool[T,E])); a switch policy's
@@ -282,8 +307,7 @@ def make_train(ppo: PPOConfig, env: AVNavEnv, env_params, policy: ActorCritic) -
         _, _, last_value = act(runner.train_state.params, runner.hparams, hidden, obs, first)
         hp = runner.hparams
         adv, targets = gae(traj.reward, traj.value, traj.done, last_value, hp.gamma, hp.gae_lambda)
-        clip_eps = hp.clip_eps * decay(runner) if ppo.anneal_clip else hp.clip_eps
-        lr = hp.lr * decay(runner) if ppo.anneal_lr else hp.lr
+        lr, clip_eps = linear_schedule(ppo, hp, runner.update)
         mb_size = n_envs // ppo.num_minibatches
 
         def epoch(carry, k):

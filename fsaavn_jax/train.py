@@ -103,7 +103,7 @@ def parse_args(argv=None) -> TrainConfig:
             ap.add_argument(*flags, action="append", default=[], metavar=f.metadata.get("metavar"),
                             help=f.metadata["help"] + " (repeatable)")
             continue
-        if f.default is False or f.default is True:
+        if f.default is False or f.default is True or "bool" in str(kind):  # None: resolve decides
             ap.add_argument(*flags, action=argparse.BooleanOptionalAction, default=f.default, help=f.metadata["help"])
             continue
         caster = int if "int" in str(kind) else float if "float" in str(kind) else str

@@ -60,6 +60,16 @@ def test_agent_defaults_resolve():
         assert c.name.startswith(f"replica-{'fsa' if agent == 'fsaavn' else agent}-")
     explicit = resolve(parse_args(["--agent", "avwan", "--distance-reward-scale", "1.0"]))
     assert explicit.distance_reward_scale == 1.0
+    # Linear lr and clip decay: on for the baselines (their train yamls), off for FSAAVN (Table 4);
+    # an explicit flag wins either way, and the PPOConfig gets the resolved value.
+    from fsaavn_jax.runs import ppo_config
+
+    for agent, on in (("fsaavn", False), ("avwan", True), ("cmhm", True)):
+        ppo = ppo_config(resolve(parse_args(["--agent", agent])))
+        assert (ppo.anneal_lr, ppo.anneal_clip) == (on, on), agent
+    off = resolve(parse_args(["--agent", "cmhm", "--no-anneal-lr"]))
+    assert (off.anneal_lr, off.anneal_clip) == (False, True)
+    assert resolve(parse_args(["--anneal-clip"])).anneal_clip is True
     assert agents.map_config("avwan", "replica").gm_size == 200 and agents.map_config("avwan", "mp3d").gm_size == 400
     cm = agents.map_config("cmhm", "mp3d")
     assert (cm.gm_size, cm.action_map_size) == (200, 3)

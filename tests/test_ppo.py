@@ -7,7 +7,7 @@ import pytest
 
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
 from fsaavn_jax.models.policy import ActorCritic
-from fsaavn_jax.ppo import PPOConfig, gae, make_train, policy_config_for
+from fsaavn_jax.ppo import Hyperparams, PPOConfig, gae, linear_schedule, make_train, policy_config_for
 from fsaavn_jax.scenes import SceneBank, from_ascii
 
 ROOM = """
@@ -20,14 +20,18 @@ ROOM = """
 
 
 @pytest.fixture(scope="module")
-def tiny():
-    """A blind policy on a small room: the whole PPO update compiles in seconds."""
+def tiny_parts():
+    """(env, params, policy): a blind policy on a small room; the whole PPO update compiles in seconds."""
     scene = from_ascii(ROOM, grid_size=1.0, image_size=4, sample_rate=16000)
     env = AVNavEnv(SceneBank.stack([scene]), EnvConfig(modality="blind", reward="soundspaces"))
     params = env.default_params.replace(max_steps=12)  # several episode boundaries per rollout
-    policy = ActorCritic(policy_config_for(env, hidden_size=16))
+    return env, params, ActorCritic(policy_config_for(env, hidden_size=16))
+
+
+@pytest.fixture(scope="module")
+def tiny(tiny_parts):
     ppo = PPOConfig(num_envs=4, num_steps=24, num_updates=3, num_minibatches=2)
-    return make_train(ppo, env, params, policy)
+    return make_train(ppo, *tiny_parts)
 
 
 def test_gae_matches_direct_sum():
@@ -114,6 +118,48 @@ def test_determinism_and_vmapped_seeds_and_hyperparameters_equal_separate_runs(t
     # The two variants really differ.
     a, b = (jax.tree_util.tree_leaves(s.train_state.params)[0] for s in singles)
     assert not np.allclose(a, b)
+
+
+def test_linear_decay_is_soundspaces_schedule_by_hand():
+    """SoundSpaces' use_linear_lr_decay / use_linear_clip_decay over N = 4 updates, lr 2.5e-4, clip 0.1:
+    the clip is 0.1 (1 - k/4); the LambdaLR is stepped before each update's optimizer steps, so
+    update k runs at 2.5e-4 (1 - (k+1)/4), the last at 0."""
+    hp = Hyperparams(**{n: jnp.float32(v) for n, v in dict(lr=2.5e-4, ent_coef=0.02, vf_coef=0.5, clip_eps=0.1,
+                                                             gamma=0.99, gae_lambda=0.95, p_move=0.3,
+                                                             distance_reward_scale=1.0).items()})
+    both = PPOConfig(num_updates=4, anneal_lr=True, anneal_clip=True)
+    want_lr = [1.875e-4, 1.25e-4, 0.625e-4, 0.0]
+    want_clip = [0.1, 0.075, 0.05, 0.025]
+    for k in range(4):
+        lr, clip = linear_schedule(both, hp, jnp.int32(k))
+        np.testing.assert_allclose([float(lr), float(clip)], [want_lr[k], want_clip[k]], rtol=1e-6, atol=0)
+    assert float(linear_schedule(both, hp, 3)[0]) == 0.0
+    lr, clip = linear_schedule(PPOConfig(num_updates=4), hp, jnp.int32(2))  # off (Table 4): constant
+    assert (float(lr), float(clip)) == (float(hp.lr), float(hp.clip_eps))
+    only_clip = linear_schedule(PPOConfig(num_updates=4, anneal_clip=True), hp, jnp.int32(2))
+    assert float(only_clip[0]) == float(hp.lr) and float(only_clip[1]) == pytest.approx(0.05, rel=1e-6)
+
+
+def test_annealed_update_k_is_the_constant_update_at_the_scheduled_values(tiny_parts):
+    """The compiled update uses the schedule: update k = 1 of 4 with both decays gives the parameters of
+    the undecayed update at lr (1 - 2/4) and clip (1 - 1/4) from the same state; the last update
+    (k = 3, lr 0) leaves the parameters exactly as they were."""
+    base = dict(num_envs=4, num_steps=24, num_updates=4, num_minibatches=2)
+    decayed = make_train(PPOConfig(**base, anneal_lr=True, anneal_clip=True), *tiny_parts)
+    constant = make_train(PPOConfig(**base), *tiny_parts)
+    runner = jax.jit(decayed.init)(jax.random.PRNGKey(3)).replace(update=jnp.int32(1))
+    hp = runner.hparams
+    scheduled = runner.replace(hparams=hp.replace(lr=hp.lr * 0.5, clip_eps=hp.clip_eps * 0.75))
+    params = lambda r: jax.tree_util.tree_leaves(r.train_state.params)  # noqa: E731
+    a, _ = jax.jit(decayed.update)(runner)
+    b, _ = jax.jit(constant.update)(scheduled)
+    c, _ = jax.jit(constant.update)(runner)  # the undecayed values: a different step
+    for x, y in zip(params(a), params(b)):
+        np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-9)
+    assert max(float(jnp.abs(x - y).max()) for x, y in zip(params(a), params(c))) > 1e-6
+    last, _ = jax.jit(decayed.update)(runner.replace(update=jnp.int32(3)))
+    for x, y in zip(params(last), params(runner)):
+        np.testing.assert_array_equal(x, y)
 
 
 def test_adam_split_equals_optax_adam():
