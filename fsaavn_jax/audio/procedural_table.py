@@ -62,6 +62,7 @@ from fsaavn_jax.audio.spectrogram_table import (
 )
 from fsaavn_jax.audio.tap_bank import TapBank, split_clips
 from fsaavn_jax.cli_errors import UsageError
+from fsaavn_jax.scenes.sets import default_cache_dir
 
 CACHE_SUBDIR = f"procedural-spectrograms-v{TABLE_VERSION}"
 FLAG = "--audio table"
@@ -224,8 +225,6 @@ def scene_table(ps, clips: np.ndarray, sound_names: Sequence[str], *, dtype: str
                 use_cache: bool = True, progress: bool = False, report: BuildReport | None = None) -> SceneTable:
     """One procedural scene's table (values [M, N, 4, N, 65, F, 2] of ``dtype``, scale f32[M]) for
     the clips f32[M, T] named ``sound_names``: read from the cache, or built and written to it."""
-    from fsaavn_jax.scenes.sets import default_cache_dir
-
     report = BuildReport() if report is None else report
     clips = np.asarray(clips, np.float32)
     root = Path(cache_dir) if cache_dir is not None else default_cache_dir()
