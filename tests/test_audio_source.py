@@ -80,8 +80,9 @@ def test_sources_are_audio_sources_and_serve_the_env(small):
 
 
 def test_no_source_is_the_banks_placeholder(replica):
-    """``audio=None`` (the default, and what build_env passes for text maps) becomes the placeholder of
-    the bank, in EnvParams; its observation is the template scaled by the log level of the gains."""
+    """``audio=None`` (the default of a bare env; build_env now passes data.load's placeholder for text
+    maps) becomes the placeholder of the bank, in EnvParams; its observation is the template scaled
+    by the log level of the gains."""
     bank = SceneBank.stack(replica)
     env = AVNavEnv(bank)
     for params in (env.default_params, EnvParams(bank=bank), env.default_params.replace(audio=None, max_steps=9)):
