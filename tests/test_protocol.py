@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import os
@@ -177,6 +178,24 @@ def test_smoke_protocol_trains_evaluates_tabulates_and_skips_what_is_done(tmp_pa
     assert paper_tables.main(argv) == 0
     err = capsys.readouterr().err
     assert f"row {trained.key}: complete" in err and f"row {rnd.key}: complete" in err
+    # A later sitting that lost seed 1 (its eval file gone) trains only that seed, as its own run,
+    # when asked for --separate-seeds; seed 0's stored evaluation is kept as it was.
+    s0 = os.path.join(results, trained.key, "eval-s0.json")
+    kept = open(s0).read()
+    os.remove(os.path.join(results, trained.key, "eval-s1.json"))
+    assert paper_tables.main(argv + ["--separate-seeds", "--hours", "1e-9"]) == 0
+    assert f"row {trained.key}: expected to take" in capsys.readouterr().err
+    assert not os.path.exists(os.path.join(results, trained.key, "eval-s1.json"))
+    assert paper_tables.main(argv + ["--separate-seeds"]) == 0
+    assert os.path.isdir(os.path.join(runs, f"{trained.key}-s1", "checkpoints"))
+    assert not os.path.exists(os.path.join(runs, f"{trained.key}-s0"))
+    assert open(s0).read() == kept
+    report = json.load(open(os.path.join(results, trained.key, "eval-s1.json")))
+    assert report["train_seed"] == 1 and report["episode_set"]["episodes"] == p.episodes
+    curves = list(csv.DictReader(open(os.path.join(results, trained.key, "metrics.csv"))))
+    assert sorted({r["seed"] for r in curves}) == ["0", "1"] and len(curves) == len(rows) - 1
+    walls = json.load(open(os.path.join(results, trained.key, "row.json")))["walls"]
+    assert set(walls) == {"all", "1"}
     assert paper_tables.main(["--protocol", "cpu", "--dry-run", "--results", results]) == 0
     out = capsys.readouterr().out
     assert "expected wall-clock" in out and "replica-telephone-fsa-cnn-depth" in out
