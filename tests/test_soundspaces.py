@@ -83,6 +83,11 @@ def test_episode_table_holds_the_dataset_episodes(exported):
         assert float(table.geodesic[k]) == pytest.approx(ep["info"]["geodesic_distance"])
         assert float(table.geodesic[k]) == pytest.approx(float(np.asarray(bank.dist)[0, start, goal]) * grid)
     table.check_matches(bank)
+    # The exporter writes the graph's own distances, so the loader reports full agreement.
+    assert report.geodesic_agreement == {"episodes": 10, "with_geodesic": 10, "ratio_median": pytest.approx(1.0),
+                                         "ratio_p5": pytest.approx(1.0), "ratio_p95": pytest.approx(1.0),
+                                         "within_one_step": 1.0}
+    assert "grid-graph distance / dataset geodesic over 10 episodes: median 1.000" in report.summary()
     with pytest.raises(ValueError, match="does not fit the bank"):
         table.replace(start_node=table.start_node.at[0].set(bank.max_nodes)).check_matches(bank)
 

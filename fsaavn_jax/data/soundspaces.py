@@ -667,6 +667,9 @@ class LoadReport:
     episode_table: Any = dataclasses.field(default=None, repr=False)  # EpisodeTable of the playable episodes
     episode_ids: list = dataclasses.field(default_factory=list, repr=False)  # their episode_id, in table order
     episodes_skipped: dict = dataclasses.field(default_factory=dict)  # reason -> episodes left out
+    # EpisodeTable.geodesic_agreement: the grid graph's start->goal distances against the files'
+    # navmesh geodesics (what tells a researcher whether SPLT here measures paths as SoundSpaces does).
+    geodesic_agreement: dict = dataclasses.field(default_factory=dict)
 
     @property
     def missing_rir_pairs(self) -> dict:
@@ -678,6 +681,11 @@ class LoadReport:
         left_out = {k: v for k, v in self.episodes_skipped.items() if v}
         if left_out:
             lines.append(f"  episodes left out: {left_out} ({len(self.episode_ids)} playable)")
+        g = self.geodesic_agreement
+        if g.get("with_geodesic"):
+            lines.append(f"  grid-graph distance / dataset geodesic over {g['with_geodesic']} episodes: median "
+                         f"{g['ratio_median']:.3f} (5-95 %: {g['ratio_p5']:.3f}-{g['ratio_p95']:.3f}); "
+                         f"{100 * g['within_one_step']:.0f} % within one grid step")
         for s, n in zip(self.scenes, self.nodes):
             a = self.audio[s]
             lines.append(f"  {s}: {n} nodes; RIR pairs missing {a.missing_pairs}/{a.total_pairs} "
@@ -899,7 +907,8 @@ def load_soundspaces(data_dir, env: str, split: str, *, sound_split: str = "tele
         table_cache_hits=hits, table_cache_misses=misses, load_seconds=time.perf_counter() - t0,
         table_seconds=t_tables, bank_bytes=sum(x.nbytes for x in jax.tree_util.tree_leaves(bank)),
         audio_bytes=source.nbytes, scene_objects=out_scenes, episode_table=table_of_episodes,
-        episode_ids=[r["episode_id"] for r in ep_rows], episodes_skipped=ep_skipped)
+        episode_ids=[r["episode_id"] for r in ep_rows], episodes_skipped=ep_skipped,
+        geodesic_agreement=table_of_episodes.geodesic_agreement(bank))
     if verbose:
         print(report.summary(), file=sys.stderr)
     return bank, source, report
