@@ -162,12 +162,12 @@ def load(env: str, split: str, source: str = "auto", sound_split: str = "telepho
         return Data(bank, PlaceholderAudio.for_bank(bank), f"{count}, placeholder audio (no acoustics)", scenes,
                     "procedural", procedural=tuple(procedural))
     if audio == "table":  # issue 14: precomputed spectrograms (audio/procedural_table.py)
-        source_ = procedural_host_table(procedural, bank, sound_split, subset, progress=progress, dtype=table_dtype,
+        served = procedural_host_table(procedural, bank, sound_split, subset, progress=progress, dtype=table_dtype,
                                         cache_dir=cache_dir)
     else:
-        source_ = procedural_tap_bank(procedural, bank, sound_split, subset, max_taps=max_taps, fft_len=fft_len)
+        served = procedural_tap_bank(procedural, bank, sound_split, subset, max_taps=max_taps, fft_len=fft_len)
     how = "precomputed (table)" if audio == "table" else "rendered"
-    return Data(bank, source_, f"{count}, {source_.num_sounds} {sound_split}/{subset} sound(s), {how} binaural audio",
+    return Data(bank, served, f"{count}, {served.num_sounds} {sound_split}/{subset} sound(s), {how} binaural audio",
                 scenes, "procedural", procedural=tuple(procedural))
 
 
