@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fsaavn_jax.models.avwan import MASKED_LOGIT, AVWaNConfig, AVWaNPolicy, masked_logits
+from fsaavn_jax.models.avwan import MASKED_LOGIT, AVWaNConfig, AVWaNPolicy, WaypointNetConfig, masked_logits
 from fsaavn_jax.models.cmhm import CMHMConfig, CMHMPolicy, ConvTranspose2D
 from fsaavn_jax.models.policy import count_params
 
@@ -250,3 +250,20 @@ def test_configs_refuse_what_the_reference_does_not_define():
         CMHMConfig(gm_size=400)
     with pytest.raises(ValueError, match="depth, rgb or rgbd"):
         CMHMConfig(modality="blind")
+
+
+def test_the_configs_share_one_base():
+    """AV-WaN's and CMHM's configs take the shared fields and checks from ``WaypointNetConfig``; each
+    adds only its own branch's fields (CMHM overrides the action map's default: Dav-Nav's 3 x 3)."""
+    import dataclasses
+
+    base = [f.name for f in dataclasses.fields(WaypointNetConfig)]
+    for cls, own in ((AVWaNConfig, ["am_size"]), (CMHMConfig, ["visual_shape", "modality"])):
+        assert issubclass(cls, WaypointNetConfig)
+        assert [f.name for f in dataclasses.fields(cls)] == base + own, cls
+        with pytest.raises(ValueError, match="conv_impl must be one of"):
+            cls(conv_impl="nope")
+        c = cls(audio_shape=[65, 69, 2], hidden_size=8)
+        assert c.audio_shape == (65, 69, 2) and c.gru_input == 24 and c.switch is False
+    assert (AVWaNConfig().num_actions, CMHMConfig().num_actions) == (81, 9)
+    assert AVWaNConfig().gm_size == CMHMConfig().gm_size == 200

@@ -94,21 +94,20 @@ def masked_logits(logits: jax.Array, mask: jax.Array) -> jax.Array:
 
 
 @dataclasses.dataclass(frozen=True)
-class AVWaNConfig:
-    """Static shapes of the AV-WaN policy (frozen and hashable: a Flax module field).
+class WaypointNetConfig:
+    """What the waypoint policies' configs share (AV-WaN here, CMHM in ``cmhm.py``), one owner per
+    field; frozen and hashable (a Flax module field).
 
     Attributes:
       audio_shape: the spectrogram (65, 69, 2) Replica or (65, 26, 2) MP3D.
-      gm_size: the geometric-map crop side, 200 (Replica) or 400 (MP3D).
-      am_size: the acoustic-map crop side (20).
-      action_map_size: the action map's side M (9); the head has M * M outputs.
+      gm_size: the geometric-map crop side G (200; 400 for AV-WaN on MP3D).
+      action_map_size: the action map's side M; the masked head has M * M outputs.
       hidden_size: the encoders' output width and the GRU's (512).
       conv_impl: "auto" | "native" | "im2col" (``encoders.Conv2D``).
     """
 
     audio_shape: tuple[int, int, int] = (65, 69, 2)
     gm_size: int = 200
-    am_size: int = 20
     action_map_size: int = 9
     hidden_size: int = 512
     conv_impl: str = "auto"
@@ -127,7 +126,20 @@ class AVWaNConfig:
 
     @property
     def gru_input(self) -> int:
+        """The GRU's input width: three branches of ``hidden_size`` in both policies."""
         return 3 * self.hidden_size
+
+
+@dataclasses.dataclass(frozen=True)
+class AVWaNConfig(WaypointNetConfig):
+    """Static shapes of the AV-WaN policy: ``WaypointNetConfig``'s (9 x 9 action map by default)
+    and the acoustic map.
+
+    Attributes:
+      am_size: the acoustic-map crop side (20).
+    """
+
+    am_size: int = 20
 
     @property
     def name(self) -> str:

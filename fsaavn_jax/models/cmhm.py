@@ -46,6 +46,7 @@ from jax import lax
 
 from .avwan import (
     MAP_CHANNELS,
+    WaypointNetConfig,
     action_mask,
     audio_cnn_layers,
     avwan_visual_cnn_layers,
@@ -53,7 +54,7 @@ from .avwan import (
     make_cnn,
     masked_logits,
 )
-from .encoders import CONV_IMPLS, Conv2D, cnn_output_hw, visual_input
+from .encoders import Conv2D, cnn_output_hw, visual_input
 from .gru import ScannedGRU
 from .initializers import orthogonal, soundspaces_kaiming
 
@@ -67,7 +68,6 @@ DECODER = {  # the decoder also starts with a ReLU on the encoder's (un-ReLU'd) 
     "large": ((64, (4, 4), (1, 1), True), (32, (10, 10), (1, 1), True), (2, (5, 5), (4, 4), True)),
     "small": ((64, (3, 3), (1, 1), True), (32, (3, 3), (2, 2), True), (2, (5, 6), (2, 2), True)),
 }
-CMHM_GM_SIZE = 200  # the upsampling branch produces 200 x 200 from either spectrogram
 
 
 def spectrogram_branch(height: int, width: int) -> str:
@@ -186,32 +186,23 @@ class AudioAutoEncoder(nn.Module):
 
 
 @dataclasses.dataclass(frozen=True)
-class CMHMConfig:
-    """Static shapes of the CMHM policy.
+class CMHMConfig(WaypointNetConfig):
+    """Static shapes of the CMHM policy: ``avwan.WaypointNetConfig``'s (``gm_size`` must be 200, the
+    upsampled mask's side, as in both of Dav-Nav's datasets) and the visual branch's.
 
     Attributes:
-      audio_shape: (65, 69, 2) Replica or (65, 26, 2) MP3D.
+      action_map_size: M (3, Dav-Nav's default): M * M waypoints.
       visual_shape: the depth view (H, W).
       modality: the visual input (depth as Dav-Nav; rgb, rgbd allowed; never blind: the GRU reads 3 x hidden).
-      gm_size: 200 (the upsampled mask is 200 x 200; Dav-Nav uses 200 on Replica and MP3D).
-      action_map_size: M (3, Dav-Nav's default): M * M waypoints.
-      hidden_size: 512.
-      conv_impl: as ``encoders.Conv2D``.
     """
 
-    audio_shape: tuple[int, int, int] = (65, 69, 2)
+    action_map_size: int = 3
     visual_shape: tuple[int, int] = (128, 128)
     modality: str = "depth"
-    gm_size: int = CMHM_GM_SIZE
-    action_map_size: int = 3
-    hidden_size: int = 512
-    conv_impl: str = "auto"
 
     def __post_init__(self):
-        object.__setattr__(self, "audio_shape", tuple(int(v) for v in self.audio_shape))
+        super().__post_init__()
         object.__setattr__(self, "visual_shape", tuple(int(v) for v in self.visual_shape))
-        if self.conv_impl not in CONV_IMPLS:
-            raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {self.conv_impl!r}")
         if self.modality not in ("depth", "rgb", "rgbd"):
             raise ValueError(f"CMHM's visual branch needs depth, rgb or rgbd, got {self.modality!r}")
         h, w = self.audio_shape[:2]
@@ -219,18 +210,7 @@ class CMHMConfig:
         if up != (self.gm_size, self.gm_size):
             raise ValueError(f"the upsampled {h}x{w} spectrogram is {up[0]}x{up[1]}, not the {self.gm_size}-cell "
                              "geometric map it is stacked with (CMHM's layers are made for 65x69 / 65x26 and 200)")
-        gm_cnn_layers(self.gm_size)
         cnn_output_hw(*self.visual_shape, *avwan_visual_cnn_layers())
-
-    switch = False
-
-    @property
-    def num_actions(self) -> int:
-        return self.action_map_size ** 2
-
-    @property
-    def gru_input(self) -> int:
-        return 3 * self.hidden_size
 
     @property
     def name(self) -> str:
