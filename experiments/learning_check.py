@@ -1,6 +1,7 @@
 """Does FSAAVN learn? Train briefly, evaluate on unseen test scenes, compare with the random policy.
 
     python experiments/learning_check.py [--steps 96000] [--episodes 100] [--out runs/learning-check]
+    python experiments/learning_check.py --agent avwan|cmhm [--num-updates 160] [--episodes 100]
 
 Trains FSAAVN (FSA, depth, Telephone) on the 9 procedural Replica-like training scenes with rendered
 binaural audio, with the cpu protocol's schedule (fsaavn_jax/protocol.py: 64 px, 16 envs x 150
@@ -20,6 +21,15 @@ final distance separates what matters at that stage: docs/results.md measured 1.
 check's agent, 5.26 m for the random policy, and 3.79 m for the vision-only (deaf) agent after
 480k steps, so an agent that ignores the sound fails the default ratio of 0.5. The last line
 prints every figure; docs/results.md records what it printed.
+
+With ``--agent avwan`` or ``--agent cmhm`` it checks a waypoint baseline (docs/baselines.md) the
+same way on the tiny room instead: ``python -m fsaavn_jax.train --preset tiny --agent AGENT`` (16
+envs x 32 macro steps x 160 updates, the baselines' 0.25 distance reward and linear lr and clip
+decay, depth), then the trained run and the agent's own uniform random policy (the same network
+with a zero actor head: uniform over the selectable waypoints, whose STOP is the centre cell) on
+one fixed episode set of the tiny room (its only scene, so not unseen), with the same two
+criteria. ``--num-updates`` shortens the training (a start-up check, not a learning check). The
+slow test ``tests/test_agents.py::test_tiny_room_learning_check`` runs it for both baselines.
 """
 
 from __future__ import annotations
@@ -30,9 +40,13 @@ import sys
 import time
 
 
-def main(argv=None) -> int:
+def parse(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=96_000, help="env steps of training (default: 96,000)")
+    ap.add_argument("--agent", default="fsaavn", choices=("fsaavn", "avwan", "cmhm"),
+                    help="fsaavn (default: procedural scenes, the cpu protocol) or a waypoint baseline on the tiny room")
+    ap.add_argument("--steps", type=int, default=96_000, help="env steps of training, fsaavn (default: 96,000)")
+    ap.add_argument("--num-updates", type=int, default=None,
+                    help="PPO updates of a waypoint baseline (default: the tiny preset's 160)")
     ap.add_argument("--episodes", type=int, default=100, help="test episodes for each policy (default: 100)")
     ap.add_argument("--out", default="runs/learning-check", help="directory for the two run directories")
     ap.add_argument("--min-return-gain", type=float, default=1.0,
@@ -41,42 +55,73 @@ def main(argv=None) -> int:
                     help="required DTGT(trained) / DTGT(random), the mean final distance to the target (default: 0.5)")
     ap.add_argument("--seed", type=int, default=0, help="training seed")
     args = ap.parse_args(argv)
-    for flag, v in (("--steps", args.steps), ("--episodes", args.episodes)):
-        if v <= 0:
+    for flag, v in (("--steps", args.steps), ("--episodes", args.episodes), ("--num-updates", args.num_updates)):
+        if v is not None and v <= 0:
             ap.error(f"{flag} must be positive, got {v}")
+    if args.agent == "fsaavn" and args.num_updates is not None:
+        ap.error("--num-updates is for the waypoint baselines; fsaavn trains --steps env steps")
+    return args
 
+
+def check(args: argparse.Namespace) -> dict:
+    """Train, write the random policy, evaluate both on one episode set: every figure, and ``ok``."""
     from fsaavn_jax import protocol
     from fsaavn_jax.evaluate import evaluate_run
     from fsaavn_jax.train import TrainConfig, parse_args, run
     from fsaavn_jax.uniform_policy import write_uniform_policy_run
 
-    cpu = protocol.get("cpu")
-    fields = {**cpu.train, "total_steps": args.steps, "fusion": "fsa", "modality": "depth", "split": "telephone",
-              "env": "replica", "seed": args.seed}
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    flags = protocol.as_flags(fields)
+    if args.agent == "fsaavn":
+        fields = {**protocol.get("cpu").train, "total_steps": args.steps, "fusion": "fsa", "modality": "depth",
+                  "split": "telephone", "env": "replica", "seed": args.seed}
+        random_fields = {k: v for k, v in fields.items() if k != "total_steps"}
+        where = "test scenes"
+    else:  # the tiny preset decides everything else (runs.PRESETS["tiny"]); the agent its reward and decay
+        fields = {"preset": "tiny", "agent": args.agent, "modality": "depth", "seed": args.seed}
+        if args.num_updates is not None:
+            fields["num_updates"] = args.num_updates
+        random_fields = {k: v for k, v in fields.items() if k != "num_updates"}
+        where = "the tiny room"
+    name, random_name = ("fsa", "random") if args.agent == "fsaavn" else (args.agent, f"random-{args.agent}")
     t0 = time.perf_counter()
-    trained = run(parse_args(flags + ["--out", args.out, "--name", f"fsa-{stamp}"]))
+    trained = run(parse_args(protocol.as_flags(fields) + ["--out", args.out, "--name", f"{name}-{stamp}"]))
     train_s = time.perf_counter() - t0
-    random_dir = write_uniform_policy_run(os.path.join(args.out, f"random-{stamp}"),
-                                          TrainConfig(**{k: v for k, v in fields.items() if k != "total_steps"},
-                                                      num_updates=1))
+    random_dir = write_uniform_policy_run(os.path.join(args.out, f"{random_name}-{stamp}"),
+                                          TrainConfig(**random_fields, num_updates=1))
     reports = {}
     for name, d in (("trained", trained), ("random", random_dir)):
         reports[name] = evaluate_run(d, split="test", episodes=args.episodes, trials=1,
-                                     command="python experiments/learning_check.py")["metrics"]
-    wall = time.perf_counter() - t0
-    (t, r), mean = (reports["trained"], reports["random"]), (lambda rep, m: rep[m]["mean"])
+                                     command="python experiments/learning_check.py")
+    fingerprints = {r["episode_set"]["fingerprint"] for r in reports.values()}
+    assert len(fingerprints) == 1, "the trained and the random policy must play the same episodes"
+    (t, r), mean = (reports["trained"]["metrics"], reports["random"]["metrics"]), (lambda rep, m: rep[m]["mean"])
     gain = mean(t, "R_mean") - mean(r, "R_mean")
     dtgt_ratio = mean(t, "DTGT") / max(mean(r, "DTGT"), 1e-9)
-    ok = gain >= args.min_return_gain and dtgt_ratio <= args.max_dtgt_ratio
+    return dict(agent=args.agent, where=where, trained=t, random=r, gain=gain, dtgt_ratio=dtgt_ratio,
+                ok=gain >= args.min_return_gain and dtgt_ratio <= args.max_dtgt_ratio, train_s=train_s,
+                wall_s=time.perf_counter() - t0, runs=(trained, random_dir),
+                env_steps=reports["trained"]["checkpoint_update"] * _steps_per_update(trained))
+
+
+def _steps_per_update(run_dir: str) -> int:
+    from fsaavn_jax.runs import read_config
+
+    c = read_config(run_dir)
+    return c.num_envs * c.num_steps  # macro steps for a waypoint agent
+
+
+def main(argv=None) -> int:
+    args = parse(argv)
+    res = check(args)
+    mean = lambda rep, m: rep[m]["mean"]  # noqa: E731
     shown = lambda rep: " ".join(f"{m} {mean(rep, m):.{2 if m in ('R_mean', 'DTGT') else 3}f}"  # noqa: E731
-                                 for m in ("SRT", "SPLT", "R_mean", "DTGT"))
-    print(f"learning check {'PASSED' if ok else 'FAILED'}: test scenes, {args.episodes} episodes: trained "
-          f"{shown(t)}; random {shown(r)}; return gain {gain:.2f} (need >= {args.min_return_gain}), DTGT ratio "
-          f"{dtgt_ratio:.2f} (need <= {args.max_dtgt_ratio}); {args.steps:,} env steps trained in {train_s:.0f} s, "
-          f"{wall:.0f} s in all")
-    return 0 if ok else 1
+                                 for m in ("SRT", "SPLT", "R_mean", "DTGT", "NAT"))
+    unit = "env steps" if args.agent == "fsaavn" else "macro steps"
+    print(f"learning check ({args.agent}) {'PASSED' if res['ok'] else 'FAILED'}: {res['where']}, {args.episodes} "
+          f"episodes: trained {shown(res['trained'])}; random {shown(res['random'])}; return gain {res['gain']:.2f} "
+          f"(need >= {args.min_return_gain}), DTGT ratio {res['dtgt_ratio']:.2f} (need <= {args.max_dtgt_ratio}); "
+          f"{res['env_steps']:,} {unit} trained in {res['train_s']:.0f} s, {res['wall_s']:.0f} s in all")
+    return 0 if res["ok"] else 1
 
 
 if __name__ == "__main__":

@@ -15,11 +15,18 @@ from fsaavn_jax.envs.waypoint import WaypointState
 from fsaavn_jax.models.avwan import AVWaNPolicy
 from fsaavn_jax.models.cmhm import CMHMPolicy
 from fsaavn_jax.runs import build_env, resolve
-from fsaavn_jax.train import main, parse_args
+from fsaavn_jax.train import main, parse_args, run
 
 # Small runs: 2 environments x 8 macro steps, a narrow network, 64 px (the tiny preset's room).
 SMALL = ["--preset", "tiny", "--num-envs", "2", "--num-steps", "8", "--hidden-size", "32",
          "--updates-per-chunk", "1", "--checkpoint-every", "2"]
+
+
+# The smoke preset (procedural scenes, rendered audio), cut to 2 environments x 4 macro steps x 2
+# updates on one scene: the whole CLI path (train, checkpoint, evaluate) in the fast suite.
+SMOKE = ["--preset", "smoke", "--num-envs", "2", "--num-steps", "4", "--num-updates", "2", "--hidden-size", "16",
+         "--updates-per-chunk", "1", "--checkpoint-every", "2", "--num-scenes", "1"]
+PAPER_METRICS = ("SPLT", "SSPLT", "SRT", "R_mean", "NAT", "SNAT", "DTGT", "NDTGT")
 
 
 def _cli(capsys, argv):
@@ -162,3 +169,59 @@ def test_tiny_cmhm_trains(tmp_path):
     assert os.listdir(tmp_path / "cmhm" / "checkpoints") == ["2"]
     rows = list(csv.DictReader(open(tmp_path / "cmhm" / "metrics.csv")))
     assert len(rows) == 2 and all(0 < float(r["entropy"]) <= np.log(9) + 1e-4 for r in rows)
+
+
+@pytest.mark.parametrize("agent,actions", [("avwan", 81), ("cmhm", 9)])
+def test_smoke_preset_trains_checkpoints_and_evaluates(agent, actions, tmp_path):
+    """``--preset smoke --agent avwan|cmhm`` end to end: config (the baselines' 0.25 reward scale and
+    linear decay), a checkpoint, a metrics row per update, and ``evaluate --run``'s eval.json with
+    every paper metric finite; the episodes' NAT counts low-level steps, so it is at least the number
+    of macro steps the trajectory records and, summed, more (a waypoint takes several steps)."""
+    from fsaavn_jax.evaluate import evaluate_run, read_records
+
+    run_dir = run(parse_args([*SMOKE, "--agent", agent, "--out", str(tmp_path), "--name", agent]))
+    saved = json.load(open(os.path.join(run_dir, "config.json")))
+    assert (saved["agent"], saved["preset"], saved["distance_reward_scale"]) == (agent, "smoke", 0.25)
+    assert saved["anneal_lr"] is True and saved["anneal_clip"] is True and saved["max_episode_steps"] == 100
+    assert os.listdir(os.path.join(run_dir, "checkpoints")) == ["2"]
+    rows = list(csv.DictReader(open(os.path.join(run_dir, "metrics.csv"))))
+    assert [int(r["update"]) for r in rows] == [1, 2]
+    assert all(0 < float(r["entropy"]) <= np.log(actions) + 1e-4 and np.isfinite(float(r["total_loss"]))
+               for r in rows)
+
+    report = evaluate_run(run_dir, episodes=4, trials=1, batch_size=2, progress=False)
+    assert report["checkpoint_update"] == 2 and report["model"]["method"] == agents.METHOD_NAMES[agent]
+    [out_dir] = [os.path.join(run_dir, "eval", d) for d in os.listdir(os.path.join(run_dir, "eval"))]
+    written = json.load(open(os.path.join(out_dir, "eval.json")))
+    for m in PAPER_METRICS:
+        assert np.isfinite(written["metrics"][m]["mean"]), m
+    records = read_records(os.path.join(out_dir, "episodes.jsonl"))
+    macro = (np.load(os.path.join(out_dir, "trajectories.npz"))["action"][0] >= 0).sum(-1)  # decisions per episode
+    nat = np.array([r["num_actions"] for r in records])
+    assert len(records) == 4 and np.all((1 <= macro) & (macro <= nat) & (nat <= 100)), (macro, nat)
+    assert nat.sum() > macro.sum()
+    assert written["metrics"]["NAT"]["mean"] == pytest.approx(nat.mean())
+
+
+def _learning_check():
+    """experiments/learning_check.py as a module (experiments/ is not a package)."""
+    import importlib.util
+
+    path = os.path.join(os.path.dirname(__file__), os.pardir, "experiments", "learning_check.py")
+    spec = importlib.util.spec_from_file_location("learning_check", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("agent", ["avwan", "cmhm"])
+def test_tiny_room_learning_check(agent, tmp_path):
+    """``python experiments/learning_check.py --agent AGENT``: the tiny preset's 160 updates beat the
+    agent's own uniform random policy on the same 100 tiny-room episodes by learning_check's margins
+    (return gain >= 1.0, DTGT <= 0.5 x random's)."""
+    lc = _learning_check()
+    res = lc.check(lc.parse(["--agent", agent, "--out", str(tmp_path)]))
+    figures = {k: (res["trained"][k]["mean"], res["random"][k]["mean"]) for k in ("SRT", "R_mean", "DTGT", "NAT")}
+    assert res["gain"] >= 1.0 and res["dtgt_ratio"] <= 0.5, figures
+    assert res["ok"]
