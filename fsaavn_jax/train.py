@@ -29,7 +29,7 @@ host loop is single-process, and multi-host was not tested (this machine has one
 
 Scenes and audio (``build_env``):
 
-* ``--scenes soundspaces --data-dir PATH``: the SoundSpaces v1 download (``scenes/soundspaces.py``;
+* ``--scenes soundspaces --data-dir PATH``: the SoundSpaces v1 download (``data/soundspaces.py``;
   docs/soundspaces.md), with exact spectrogram tables of the split's sounds built once and cached.
 * ``--scenes procedural``: the procedural scene sets of ``fsaavn_jax.scenes.sets`` (generated once,
   then cached on disk), with their physically based binaural audio rendered at every step
