@@ -171,7 +171,9 @@ def test_tiny_cmhm_trains(tmp_path):
     assert len(rows) == 2 and all(0 < float(r["entropy"]) <= np.log(9) + 1e-4 for r in rows)
 
 
-@pytest.mark.parametrize("agent,actions", [("avwan", 81), ("cmhm", 9)])
+# CMHM's run is the slow one (67 s on an idle 2-core machine, against AV-WaN's 45): it runs outside CI
+# (experiments/run_slow_tests.sh); test_tiny_cmhm_trains keeps CMHM's training in the fast suite.
+@pytest.mark.parametrize("agent,actions", [("avwan", 81), pytest.param("cmhm", 9, marks=pytest.mark.slow)])
 def test_smoke_preset_trains_checkpoints_and_evaluates(agent, actions, tmp_path):
     """``--preset smoke --agent avwan|cmhm`` end to end: config (the baselines' 0.25 reward scale and
     linear decay), a checkpoint, a metrics row per update, and ``evaluate --run``'s eval.json with
