@@ -169,6 +169,30 @@ def run_peer(python: str, script: str, num_envs: int, same_tunables: bool) -> di
     return result
 
 
+def peer_fields(args, peer, n: int, peer_results: dict, notes: list, rates: dict) -> dict:
+    """The peer's figures for a line of ``n`` envs: ``peer_steps_per_s`` and, for each of this run's
+    ``rates`` (name -> env-steps/s), ``ratio_vs_peer[_name]``. The peer runs once per number of
+    envs, right after this script's first measurement of it; its failure is reported in the line
+    (``peer_error``) rather than losing this script's measurement. {} without a peer."""
+    if peer is None:
+        return {}
+    if n not in peer_results:
+        try:
+            peer_results[n] = run_peer(args.peer_python, peer, n, args.peer_malloc_tunables)
+        except RuntimeError as e:
+            peer_results[n] = {"error": str(e)[-500:]}
+    result = peer_results[n]
+    if "error" in result:
+        return {"peer_error": result["error"]}
+    if result.get("steps") not in (None, args.steps):
+        notes.append(f"the peer's rollouts are {result['steps']} steps, this run's {args.steps}")
+    sps = result["learner_sps"]
+    return {"peer_steps_per_s": sps,
+            **{("ratio_vs_peer" + (f"_{k}" if k else "")): round(r / sps, 3) for k, r in rates.items()},
+            "peer": {k: result[k] for k in ("anchor", "torch", "threads", "envs", "rollout_s", "update_s",
+                                            "wall_s", "GLIBC_TUNABLES") if k in result}}
+
+
 def timed(fn, *args, repeats: int):
     out = jax.block_until_ready(fn(*args))
     times = []
@@ -260,9 +284,15 @@ def main():
     params = env.default_params.replace(audio=audio)
     policy = ActorCritic(policy_config_for(env, fusion=args.fusion, hidden_size=args.hidden))
     if len(args.audio) > 1:
+        peer_results = {}
         for n in args.envs:
-            print(json.dumps(bench_audio_ab(args, env, {k: params.replace(audio=a) for k, a in sources.items()},
-                                            policy, n)), flush=True)
+            line = bench_audio_ab(args, env, {k: params.replace(audio=a) for k, a in sources.items()}, policy, n)
+            notes = []
+            line.update(peer_fields(args, peer, n, peer_results, notes,
+                                    {k: line[f"{k}_env_steps_per_s"] for k in sources}))
+            if notes:
+                line["notes"] = notes
+            print(json.dumps(line), flush=True)
         return
     peer_results = {}
     for n, chunk0, chain in itertools.product(args.envs, args.encoder_chunk, args.phase_chain):
@@ -379,22 +409,7 @@ def bench_one(args, env, params, policy, n, chunk, chain, peer, peer_results):
     del bound_compiled, traj, runner, p, h0
     steps = n * args.steps
     rate = steps / update_s
-    peer_line = {}
-    if peer is not None:
-        if n not in peer_results:  # once per number of envs, right after this script's first measurement
-            try:
-                peer_results[n] = run_peer(args.peer_python, peer, n, args.peer_malloc_tunables)
-            except RuntimeError as e:  # the peer's failure must not lose this script's measurement
-                peer_results[n] = {"error": str(e)[-500:]}
-        result = peer_results[n]
-    if peer is not None and "error" in result:
-        peer_line = {"peer_error": result["error"]}
-    elif peer is not None:
-        if result.get("steps") not in (None, args.steps):
-            notes.append(f"the peer's rollouts are {result['steps']} steps, this run's {args.steps}")
-        peer_line = {"peer_steps_per_s": result["learner_sps"], "ratio_vs_peer": round(rate / result["learner_sps"], 3),
-                     "peer": {k: result[k] for k in ("anchor", "torch", "threads", "envs", "rollout_s", "update_s",
-                                                     "wall_s", "GLIBC_TUNABLES") if k in result}}
+    peer_line = peer_fields(args, peer, n, peer_results, notes, {"": rate})
     return {
         "bench": "train",
         "num_envs": n,
