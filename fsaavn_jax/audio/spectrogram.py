@@ -25,12 +25,9 @@ jit-able function that also broadcasts over any leading batch axes:
 Shapes: 1 s at 44.1 kHz (Replica) gives 276 STFT frames -> (65, 69, 2); 1 s at 16 kHz (MP3D) gives
 101 frames -> (65, 26, 2).
 
-Cost (``jax.jit``, this project's 2-core CPU VM, jax 0.10.2, both ears, best of 15 runs while other
-processes shared the VM): about 2.4 ms per observation at 44.1 kHz and 1.1 ms at 16 kHz for a single
-waveform; 3.3 ms and 1.8 ms per observation in batches of 64 to 256. The work is memory-bound (the
-VM copies about 2.7 GB/s): framing, the rfft and the block mean cost about the same. A direct DFT as
-a matmul was slower here. For large batches, ``jax.lax.map(binaural_spectrogram, w,
-batch_size=16)`` keeps each chunk in cache and was about 35% faster than one big batch.
+Cost: the work is memory-bound (framing, the rfft and the block mean cost about the same), so a
+direct DFT as a matmul is slower, and large batches are best rendered in chunks with ``jax.lax.map``
+(the chunks stay in cache); the measurements are in docs/benchmarks.md, "The STFT alone".
 
 Checked against librosa 0.11 ``stft`` + scikit-image 0.26 ``block_reduce`` in a side environment:
 largest absolute difference 2.4e-7 at both sample rates and both pad modes.
