@@ -41,13 +41,12 @@ from fsaavn_jax import protocol as protocols
 from fsaavn_jax.results import eval_files, is_complete, row_dir, write_tables
 
 
-def plan(proto, rows, results_dir: str) -> list[str]:
+def plan(proto, rows, results_dir: str, separate_seeds: bool = False) -> list[str]:
     """The dry-run lines: each row, whether it is done, its env steps and expected wall-clock."""
     lines, total_s = [], 0.0
     for r in rows:
         done = is_complete(results_dir, r, proto.seeds)
-        left = 1 if r.random else proto.seeds - len(eval_files(results_dir, r))  # seeds a sitting stored count
-        s = 0.0 if done else expected_s(proto, r, max(left, 0))
+        s = 0.0 if done else expected_s(proto, r, len(seeds_to_train(proto, r, results_dir, separate_seeds)))
         total_s += s
         lines.append(f"  {'done ' if done else 'to do'}  {r.key:<48} {r.label:<46} "
                      f"{'-' if r.random else f'{proto.seeds} x {proto.env_steps(r):,}'} env steps   ~{s / 3600:.1f} h")
@@ -73,23 +72,24 @@ def expected_s(proto, row, seeds: int) -> float:
     return train + eval_steps / proto.expected_eval_steps_per_s
 
 
-def _train(cfg: dict, runs_dir: str, name: str) -> str:
-    """Train the run ``name`` under ``runs_dir`` with the flags of ``cfg``, or resume it when an
-    earlier sitting left checkpoints there (a finished run returns at once); its directory."""
-    from fsaavn_jax.train import parse_args, run
+def seeds_to_train(proto, row, results_dir: str, separate_seeds: bool) -> list[int]:
+    """The train seeds a sitting trains for ``row``: every seed for the vmapped program (it trains
+    them all, whatever is stored), only those without an eval file with ``separate_seeds``; [0] for
+    the random policy (one evaluation)."""
+    if row.random:
+        return [0]
+    first = int(proto.train_config(row).get("seed", 0))
+    seeds = list(range(first, first + proto.seeds))
+    if not separate_seeds:
+        return seeds
+    stored = {os.path.basename(p) for p in eval_files(results_dir, row)}
+    return [k for k in seeds if f"eval-s{k}.json" not in stored]
 
-    run_path = os.path.join(runs_dir, name)
-    if os.path.isdir(os.path.join(run_path, "checkpoints")):
-        run(parse_args(["--resume", run_path]))
-    else:
-        run(parse_args(protocols.as_flags(cfg) + ["--out", runs_dir, "--name", name]))
-    return run_path
 
-
-def _evaluate(proto, row, run_path: str, seed_index: int, trials: int, out: str, progress: bool) -> int:
+def _evaluate(proto, row, run_path: str, seed_index: int, trials: int, out: str, progress: bool) -> None:
     """Evaluate seed ``seed_index`` of the run on the protocol's test episodes into
-    ``out/eval-s<train seed>.json``; returns the train seed. Every row is evaluated on the exact
-    per-step render, whatever audio it trained on."""
+    ``out/eval-s<train seed>.json``. Every row is evaluated on the exact per-step render, whatever
+    audio it trained on."""
     from fsaavn_jax.evaluate import evaluate_run
 
     report = evaluate_run(run_path, split="test", episodes=proto.episodes, trials=trials, seed_index=seed_index,
@@ -98,7 +98,6 @@ def _evaluate(proto, row, run_path: str, seed_index: int, trials: int, out: str,
     os.makedirs(out, exist_ok=True)
     with open(os.path.join(out, f"eval-s{report['train_seed']}.json"), "w") as fh:
         json.dump(report, fh, indent=1)
-    return report["train_seed"]
 
 
 def _merge_metrics(run_path: str, out: str) -> None:
@@ -109,21 +108,20 @@ def _merge_metrics(run_path: str, out: str) -> None:
         return
     with open(src, newline="") as fh:
         new = list(csv.DictReader(fh))
-    header = list(new[0].keys()) if new else None
+    if not new:
+        return
+    header, seeds = list(new[0]), {r["seed"] for r in new}
     dst = os.path.join(out, "metrics.csv")
     old = []
     if os.path.exists(dst):
         with open(dst, newline="") as fh:
             reader = csv.DictReader(fh)
-            if header is None or reader.fieldnames == header:
-                old = [r for r in reader if r["seed"] not in {n["seed"] for n in new}]
-    if header is None:
-        return
-    rows = sorted(old + new, key=lambda r: (int(r["seed"]), int(r["update"])))
+            if reader.fieldnames == header:  # another layout: the run's rows replace the file
+                old = [r for r in reader if r["seed"] not in seeds]
     with open(dst, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=header)
         w.writeheader()
-        w.writerows(rows)
+        w.writerows(sorted(old + new, key=lambda r: (int(r["seed"]), int(r["update"]))))
 
 
 def _write_row_json(proto, row, results_dir: str, cfg: dict, walls: dict) -> None:
@@ -144,68 +142,64 @@ def _write_row_json(proto, row, results_dir: str, cfg: dict, walls: dict) -> Non
         json.dump(info, fh, indent=1)
 
 
+def _prepare_run(row, cfg: dict, runs_dir: str, name: str) -> str:
+    """The run directory ``runs_dir/name``, trained: the random policy's written (no training),
+    a trained row's run trained with the flags of ``cfg``, or resumed when an earlier sitting left
+    checkpoints there (a finished run returns at once)."""
+    from fsaavn_jax.train import TrainConfig, parse_args, run
+
+    run_path = os.path.join(runs_dir, name)
+    if row.random:
+        from fsaavn_jax.uniform_policy import write_uniform_policy_run
+
+        if not os.path.isdir(os.path.join(run_path, "checkpoints")):
+            fields = {k: v for k, v in cfg.items() if k in {f.name for f in dataclasses.fields(TrainConfig)}}
+            write_uniform_policy_run(run_path, TrainConfig(**{**fields, "num_seeds": 1}))
+    elif os.path.isdir(os.path.join(run_path, "checkpoints")):
+        run(parse_args(["--resume", run_path]))
+    else:
+        run(parse_args(protocols.as_flags(cfg) + ["--out", runs_dir, "--name", name]))
+    return run_path
+
+
 def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separate_seeds: bool = False,
             deadline: float | None = None) -> None:
     """Train (unless random) and evaluate one row, then store its small results.
 
-    ``separate_seeds``: train each seed as its own run ``<key>-s<seed>`` and store its evaluation
-    as soon as it is done, skipping seeds already stored. Seed k starts from the same key as in the
-    vmapped run (``PRNGKey(k)``), so the row means the same; what changes is that a sitting that
-    ends loses at most one seed's training. ``deadline`` (``time.perf_counter()`` value): do not
-    start a seed expected to end after it."""
+    The row is trained in parts: one program for all seeds (vmapped), or with ``separate_seeds``
+    one run ``<key>-s<seed>`` per seed not yet stored, each evaluated and stored as soon as it is
+    done. Seed k starts from the same key either way (``PRNGKey(k)``), so the row means the same;
+    what changes is that a sitting that ends loses at most one seed's training. ``deadline``
+    (``time.perf_counter()`` value): no part expected to end after it is started."""
     out = row_dir(results_dir, row)
     cfg = proto.train_config(row)
-    if row.random:
-        from fsaavn_jax.train import TrainConfig
-        from fsaavn_jax.uniform_policy import write_uniform_policy_run
-
-        t0 = time.perf_counter()
-        run_path = os.path.join(runs_dir, row.key)
-        if not os.path.isdir(os.path.join(run_path, "checkpoints")):
-            fields = {k: v for k, v in cfg.items() if k in {f.name for f in dataclasses.fields(TrainConfig)}}
-            write_uniform_policy_run(run_path, TrainConfig(**{**fields, "num_seeds": 1}))
-        t1 = time.perf_counter()
-        _evaluate(proto, row, run_path, 0, proto.trials * proto.seeds, out, progress)
-        walls = {"all": {"train_s": round(t1 - t0, 1), "eval_s": round(time.perf_counter() - t1, 1)}}
+    seeds = seeds_to_train(proto, row, results_dir, separate_seeds)
+    if row.random:  # one evaluation of every trial the seeds would have had
+        parts = [("all", row.key, cfg, [0], proto.trials * proto.seeds, 1)]
     elif separate_seeds:
-        first = int(cfg.get("seed", 0))
-        done = {os.path.basename(p) for p in eval_files(results_dir, row)}
-        walls = {}
-        for seed in range(first, first + proto.seeds):
-            if f"eval-s{seed}.json" in done:
-                continue
-            if deadline is not None and time.perf_counter() + expected_s(proto, row, 1) > deadline:
-                print(f"row {row.key}: seed {seed} expected to take {expected_s(proto, row, 1) / 3600:.1f} h, "
-                      "past --hours: not started", file=sys.stderr)
-                break
-            t0 = time.perf_counter()
-            run_path = _train({**cfg, "seed": seed, "num_seeds": 1}, runs_dir, f"{row.key}-s{seed}")
-            t1 = time.perf_counter()
-            _evaluate(proto, row, run_path, 0, proto.trials, out, progress)
-            walls[seed] = {"train_s": round(t1 - t0, 1), "eval_s": round(time.perf_counter() - t1, 1)}
-            _merge_metrics(run_path, out)
-            _copy_config(run_path, out)
-            _write_row_json(proto, row, results_dir, cfg, walls)
-            print(f"row {row.key}: seed {seed} trained in {t1 - t0:.0f} s, evaluated in "
-                  f"{walls[seed]['eval_s']:.0f} s -> {out}", file=sys.stderr)
-        return
+        parts = [(k, f"{row.key}-s{k}", {**cfg, "seed": k, "num_seeds": 1}, [0], proto.trials, 1) for k in seeds]
     else:
+        parts = [("all", row.key, cfg, list(range(len(seeds))), proto.trials, len(seeds))]
+    for part, name, part_cfg, seed_indices, trials, trained_seeds in parts:
+        expected = expected_s(proto, row, trained_seeds)
+        if deadline is not None and time.perf_counter() + expected > deadline:
+            what = "" if part == "all" else f" for seed {part}"
+            print(f"row {row.key}: expected to take {expected / 3600:.1f} h{what}, past --hours: not started",
+                  file=sys.stderr)
+            return
         t0 = time.perf_counter()
-        run_path = _train(cfg, runs_dir, row.key)
+        run_path = _prepare_run(row, part_cfg, runs_dir, name)
         t1 = time.perf_counter()
-        for i in range(proto.seeds):
-            _evaluate(proto, row, run_path, i, proto.trials, out, progress)
-        walls = {"all": {"train_s": round(t1 - t0, 1), "eval_s": round(time.perf_counter() - t1, 1)}}
+        for i in seed_indices:
+            _evaluate(proto, row, run_path, i, trials, out, progress)
+        wall = {"train_s": round(t1 - t0, 1), "eval_s": round(time.perf_counter() - t1, 1)}
         _merge_metrics(run_path, out)
-    _copy_config(run_path, out)
-    _write_row_json(proto, row, results_dir, cfg, walls)
-    print(f"row {row.key}: trained in {walls['all']['train_s']:.0f} s, evaluated in {walls['all']['eval_s']:.0f} s "
-          f"-> {out}", file=sys.stderr)
-
-
-def _copy_config(run_path: str, out: str) -> None:
-    if os.path.exists(os.path.join(run_path, "config.json")):
-        shutil.copy(os.path.join(run_path, "config.json"), os.path.join(out, "config.json"))
+        if os.path.exists(os.path.join(run_path, "config.json")):
+            shutil.copy(os.path.join(run_path, "config.json"), os.path.join(out, "config.json"))
+        _write_row_json(proto, row, results_dir, cfg, {part: wall})
+        what = "" if part == "all" else f" seed {part}"
+        print(f"row {row.key}{what}: trained in {wall['train_s']:.0f} s, evaluated in {wall['eval_s']:.0f} s -> {out}",
+              file=sys.stderr)
 
 
 def main(argv=None) -> int:
@@ -245,7 +239,7 @@ def main(argv=None) -> int:
             ap.error(f"--rows: {', '.join(unknown)} not among the rows of {', '.join(tables)} (see --dry-run)")
         rows = [r for r in rows if r.key in set(args.rows)]
     if args.dry_run:
-        print("\n".join(plan(proto, rows, results_dir)))
+        print("\n".join(plan(proto, rows, results_dir, args.separate_seeds)))
         return 0
     if args.hours is not None and args.hours <= 0:
         ap.error(f"--hours: must be positive, got {args.hours:g}")
@@ -255,11 +249,6 @@ def main(argv=None) -> int:
         for r in rows:
             if is_complete(results_dir, r, proto.seeds):
                 print(f"row {r.key}: complete in {results_dir}, skipped", file=sys.stderr)
-                continue
-            left = 1 if r.random or args.separate_seeds else proto.seeds  # the vmapped program trains them all
-            if deadline is not None and time.perf_counter() + expected_s(proto, r, left) > deadline:
-                print(f"row {r.key}: expected to take {expected_s(proto, r, left) / 3600:.1f} h, past --hours: "
-                      "not started", file=sys.stderr)
                 continue
             run_row(proto, r, results_dir, runs_dir, progress=not args.no_progress,
                     separate_seeds=args.separate_seeds, deadline=deadline)
