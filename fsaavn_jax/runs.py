@@ -212,7 +212,7 @@ def build_env(config: TrainConfig, scene_split: str = "train", sound_subset: str
     data = load_data(config.env, scene_split, "tiny" if config.preset == "tiny" else config.scenes, config.split,
                      sound_subset=sound_subset or scene_split, audio=config.audio, image_size=config.image_size,
                      num_scenes=config.num_scenes, data_dir=config.data_dir,
-                     table_dtype=getattr(config, "table_dtype", "uint8"), progress=True)
+                     table_dtype=config.table_dtype, progress=True)
     where = data.description
     if config.hearing == "deaf":
         where += "; deaf: the agent's spectrogram is all zeros"
