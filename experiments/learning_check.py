@@ -94,13 +94,17 @@ def check(args: argparse.Namespace) -> dict:
                                      command="python experiments/learning_check.py")
     fingerprints = {r["episode_set"]["fingerprint"] for r in reports.values()}
     assert len(fingerprints) == 1, "the trained and the random policy must play the same episodes"
-    (t, r), mean = (reports["trained"]["metrics"], reports["random"]["metrics"]), (lambda rep, m: rep[m]["mean"])
-    gain = mean(t, "R_mean") - mean(r, "R_mean")
-    dtgt_ratio = mean(t, "DTGT") / max(mean(r, "DTGT"), 1e-9)
+    t, r = reports["trained"]["metrics"], reports["random"]["metrics"]
+    gain = _mean(t, "R_mean") - _mean(r, "R_mean")
+    dtgt_ratio = _mean(t, "DTGT") / max(_mean(r, "DTGT"), 1e-9)
     return dict(agent=args.agent, where=where, trained=t, random=r, gain=gain, dtgt_ratio=dtgt_ratio,
                 ok=gain >= args.min_return_gain and dtgt_ratio <= args.max_dtgt_ratio, train_s=train_s,
                 wall_s=time.perf_counter() - t0, runs=(trained, random_dir),
                 env_steps=reports["trained"]["checkpoint_update"] * _steps_per_update(trained))
+
+
+def _mean(report_metrics: dict, metric: str) -> float:
+    return report_metrics[metric]["mean"]
 
 
 def _steps_per_update(run_dir: str) -> int:
@@ -113,8 +117,7 @@ def _steps_per_update(run_dir: str) -> int:
 def main(argv=None) -> int:
     args = parse(argv)
     res = check(args)
-    mean = lambda rep, m: rep[m]["mean"]  # noqa: E731
-    shown = lambda rep: " ".join(f"{m} {mean(rep, m):.{2 if m in ('R_mean', 'DTGT') else 3}f}"  # noqa: E731
+    shown = lambda rep: " ".join(f"{m} {_mean(rep, m):.{2 if m in ('R_mean', 'DTGT') else 3}f}"  # noqa: E731
                                  for m in ("SRT", "SPLT", "R_mean", "DTGT", "NAT"))
     unit = "env steps" if args.agent == "fsaavn" else "macro steps"
     print(f"learning check ({args.agent}) {'PASSED' if res['ok'] else 'FAILED'}: {res['where']}, {args.episodes} "
