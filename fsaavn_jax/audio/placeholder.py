@@ -49,7 +49,8 @@ def placeholder_spectrogram(gain: jnp.ndarray, frames: int) -> jnp.ndarray:
     """
     template = placeholder_sound_template(frames)
     # The barrier keeps the two logarithms per observation from being fused into the broadcast,
-    # where XLA would recompute them once per bin (measured: 20 ms against 1.3 ms for 256 envs).
+    # where XLA would recompute them once per bin (timed in docs/benchmarks.md, "Design
+    # measurements behind the code").
     level = jax.lax.optimization_barrier(jnp.log1p(PLACEHOLDER_LEVEL * gain))
     return template[:, :, None] * level[..., None, None, :]
 

@@ -1,7 +1,7 @@
 """Precomputed spectrogram tables of procedural scenes: the opt-in ``--audio table`` (issue 14).
 
 The env renders the binaural spectrogram of a procedural scene at every step (``tap_bank.TapBank``:
-2 rfft + 2 irfft of 92,160 points and the STFT, about 4 ms per observation on a 2-core CPU), while
+2 rfft + 2 irfft of 92,160 points and the STFT; docs/benchmarks.md, "The rendered audio per observation"), while
 SoundSpaces serves precomputed spectrograms. This module gives procedural scenes the same: for
 every (receiver, heading, source) and every sound of the split's subset, the spectrogram the env
 would render, built once by ``render_scene_table`` (the TapBank's own render, batched over a
@@ -22,8 +22,8 @@ Serving: ``HostSpectrogramTable`` keeps each scene's table as a numpy array in h
 and the env reads one observation per environment and step through ``jax.pure_callback``. Why not
 a ``SpectrogramTable`` (device arrays) in ``env_params``: ``ppo.make_train`` closes over
 ``env_params``, and jax 0.10.2 embeds a closed-over array in the compiled program as a literal
-constant (measured: a 0.5 GB uint8 array took 21 s to lower, 11-25 s more to compile, and 1.4 GB of
-extra peak memory); the 9 Replica-like training scenes' tables (3.6 GB) would not compile. A host
+constant, slow to lower and compile even at 0.5 GB, with extra peak memory (docs/benchmarks.md,
+"Design measurements behind the code"); the 9 Replica-like training scenes' tables (3.6 GB) would not compile. A host
 callback hands the program only the indices and gets back 16 x 9 KB per step. On a GPU that is a
 small device-host round trip per step; ``procedural_spectrogram_table`` builds the device
 ``SpectrogramTable`` (padded like the bank) for code that passes ``env_params`` as an argument.

@@ -258,8 +258,8 @@ def procedural_tap_bank(scenes, bank: SceneBank, sound_split: str, sound_subset:
     order) and the sounds of (``sound_split``, ``sound_subset``), padded like ``bank``, their
     ``SceneBank`` (checked).
 
-    The acoustics take about 0.2 s per Replica-like scene (measured: 85-107 nodes, 0.17-0.26 s), so
-    they are computed at load time rather than cached.
+    The acoustics are cheap to compute per scene (docs/benchmarks.md, "Design measurements
+    behind the code"), so they are computed at load time rather than cached.
     """
     acoustics = [scene_acoustics(p.plan, p.scene, max_taps=max_taps) for p in scenes]
     names, clips = split_clips(sound_split, sound_subset, acoustics[0].sample_rate)
