@@ -177,11 +177,11 @@ def im2col_conv_cnhw(x: jax.Array, kernel: jax.Array, stride: int, space_to_dept
 
     The same patches and kernel matrix, built transposed: patches f32[k*k*C, N*Ho*Wo] with the
     long axis contiguous, and y = kmat^T @ patches. Why: the weight gradient contracts over the
-    long N*Ho*Wo axis, and XLA's CPU matmul runs that contraction at 29 GFLOP/s when the long
-    axis is the rows of the (row-major) patch matrix but at 65 GFLOP/s when it is the columns
-    (isolated products on the 2-core development machine). In one A/B run the 4x4/2 layer's
-    forward+backward at 750 samples took 626 ms instead of 879; the whole visual CNN is about 7 %
-    faster (experiments/roofline.py, docs/benchmarks.md).
+    long N*Ho*Wo axis, and XLA's CPU matmul runs that contraction far faster when the long axis
+    is the columns of the (row-major) patch matrix than when it is the rows; the 4x4/2 layer and
+    the whole visual CNN are faster for it (experiments/roofline.py; docs/benchmarks.md, "Session
+    3: faster convolutions and GRU, and what bounds the rate" and "Design measurements behind the
+    code").
     """
     patches, kmat, (ho, wo) = _patches(x, kernel, stride, space_to_depth, channels_first=True)
     f, n = kernel.shape[-1], x.shape[1]

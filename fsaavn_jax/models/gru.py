@@ -72,9 +72,10 @@ def gru_recurrence(gi, done, h0, w_hh, b_hh):
 
     Why: differentiated through ``lax.scan``, the weight gradient ``dw_hh += h_t^T @ dgh_t`` is
     accumulated inside the reverse scan, so every one of the T steps reads and writes the whole
-    f32[H,3H] accumulator (3 MB at H=512: 0.9 GB of memory traffic per 150-step pass, on a CPU
-    with about 5 GB/s). Here the reverse scan carries only dh f32[B,H] and emits each step's
-    dgh_t; the weight gradient is then one matmul over all T*B steps.
+    f32[H,3H] accumulator (3 MB at H=512: 0.9 GB of memory traffic per 150-step pass; the CPU's
+    stream rate: docs/benchmarks.md, "The roofline of this machine"). Here the reverse scan
+    carries only dh f32[B,H] and emits each step's dgh_t; the weight gradient is then one matmul
+    over all T*B steps.
     """
     return gru_recurrence_scan(gi, done, h0, w_hh, b_hh)
 
