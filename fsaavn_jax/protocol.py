@@ -226,9 +226,9 @@ _CPU = Protocol(
     seeds=3, episodes=200, trials=1, envs=("replica",),
     splits={"table1": ("telephone", "unheard"), "table2": ("telephone",), "table3": ("telephone",),
             "controls": ("telephone",)},
-    expected_steps_per_s=175.0,  # the probe's first minutes with the machine to itself: 177-187
+    expected_steps_per_s=175.0,  # the probe's first minutes, machine to itself: 177-187 (docs/results.md, "The probe")
     table_speedup=2.0,  # a whole update from float16 tables against the render: 2.01x (docs/benchmarks.md, session 6)
-    expected_eval_steps_per_s=250.0,  # the first row's evaluation (16 slots, rendered audio): 262-307
+    expected_eval_steps_per_s=250.0,  # first row's evaluation, 16 slots, rendered audio: 262-307 (docs/results.md)
     # The Telephone columns of Tables 1-3 train on float16 tables (docs/results.md, "Audio tables"):
     # the controls, trained on the render, keep the FSAAVN row that measures what the tables change.
     table_audio=frozenset({("table1", "telephone"), ("table2", "telephone"), ("table3", "telephone")}),
