@@ -1,4 +1,4 @@
-"""Evaluation (fsaavn_jax/evaluate.py): metrics recomputed from episodes.jsonl with the paper's own
+"""Evaluation (the package fsaavn_jax/evaluate/): metrics recomputed from episodes.jsonl with the paper's own
 formulas, determinism, identical episode sets across models, the episode loop's bookkeeping, the
 comparison table, and (slow) a smoke-trained run evaluated end to end.
 

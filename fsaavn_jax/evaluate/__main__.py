@@ -1,5 +1,5 @@
 """``python -m fsaavn_jax.evaluate``."""
 
-from fsaavn_jax.evaluate.evaluator import main
+from fsaavn_jax.evaluate.cli import main
 
 main()
