@@ -10,7 +10,7 @@ Both baselines train with SoundSpaces' reward and ``distance_reward_scale`` 0.25
 yamls (``runs.resolve`` fills that default; docs/baselines.md).
 
 The waypoint agents' env is :class:`WaypointAgentEnv`, ``WaypointEnv`` seen through the interface
-that ``ppo.py``, ``train.py`` and ``evaluate.py`` use for ``AVNavEnv``: ``reset``/``step`` as
+that ``ppo.py``, ``train.py`` and ``evaluate/`` use for ``AVNavEnv``: ``reset``/``step`` as
 ``WaypointEnv``; ``reset_from_draws(f32[NUM_DRAWS]) -> state`` and ``observe(state)`` as
 ``AVNavEnv`` (the evaluator's), and ``step_from_draws(f32[NUM_DRAWS])`` too: it expands the draws into
 the macro step's f32[K, NUM_MACRO_DRAWS] by a hash (``macro_draws``). Its params (:class:`WaypointAgentParams`) read and ``replace`` the
@@ -134,7 +134,7 @@ class WaypointAgentEnv:
 
     def step_from_draws(self, draws, state: WaypointAgentState, action, params: WaypointAgentParams):
         """One macro step from f32[NUM_DRAWS] uniforms (``AVNavEnv.step_from_draws``'s signature, which
-        ``evaluate.py`` calls): they are hashed into a key (``fold_in`` of their float32 bits) that
+        ``evaluate/evaluator.py`` calls): they are hashed into a key (``fold_in`` of their float32 bits) that
         draws the macro step's f32[K, NUM_MACRO_DRAWS] (``sample_macro_draws``), so the same draws
         always give the same macro step. ``macro_step_from_draws`` takes those directly."""
         return self.macro_step_from_draws(self.macro_draws(draws), state, action, params)
