@@ -714,105 +714,158 @@ def load_scene(data_dir, dataset: str, scene: str, clips: np.ndarray, sound_name
     """One scene: (Scene, SceneTable, SceneAudioStats, dropped_nodes, dropped_edges, cache_hits, misses,
     episode rows, episodes skipped) (the last two from ``episode_rows``; empty without ``episodes``).
 
-    ``Scene.node_ids`` holds the SoundSpaces node ids (the names of the RIR files). ``binaural_gain``
-    is each ear's RIR L2 norm (zero where masked), a level for placeholder uses; the spectrogram
-    comes from the table.
+    ``clips`` f32[M,T]: the M sounds ``sound_names`` at the dataset's rate. ``Scene.node_ids`` holds
+    the SoundSpaces node ids (the names of the RIR files). ``binaural_gain`` is each ear's RIR L2 norm
+    (zero where masked), a level for placeholder uses; the spectrogram comes from the table.
     """
     info = DATASETS[dataset]
-    sr = info.sample_rate
     graph = read_metadata(data_dir, dataset, scene)
     if episodes:
         check_episodes(episodes, graph, scene)
-    keep = _largest_component(graph.ids.size, graph.edges)
-    dropped_nodes = graph.ids.size - keep.size
-    remap = -np.ones(graph.ids.size, np.int64)
-    remap[keep] = np.arange(keep.size)
-    e = graph.edges[(remap[graph.edges[:, 0]] >= 0) & (remap[graph.edges[:, 1]] >= 0)]
-    edges = remap[e]
+    keep, remap, edges, xy = _bank_nodes(graph, info.grid_size)
     ids = graph.ids[keep]
     ep_rows, ep_skipped = episode_rows(episodes, graph, remap, sound_names, sound_split) if episodes else ([], {})
-    xy = plane_from_habitat(graph.points[keep])
-    # Real points sit on the grid up to a constant sub-grid offset; remove it (exported scenes have none).
-    g = info.grid_size
-    offset = xy[0] - g * np.round(xy[0] / g)
-    xy = xy - offset
-    n = ids.size
     depth, rgb = read_observations(data_dir, dataset, scene, ids, image_size)
-
     folder = rir_folder(data_dir, dataset, scene)
     rirs = index_rirs(folder, ids)
-    mask = rirs.pair_mask
-    T = clips.shape[1]
+    # Tables are cached per (scene, sound), so a load with other sounds reuses the ones it shares.
     root = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    paths, keys, cached = [], [], {}
-    for j, name in enumerate(sound_names):
-        key = _table_key(dataset, scene, ids, rirs, clips[j], dtype)
-        path = root / CACHE_SUBDIR / dataset / scene / f"{name}-{dtype}-{key[:16]}.npz"
-        paths.append(path)
-        keys.append(key)
-        if use_cache and path.exists():
-            try:
-                cached[j] = read_table(path, key)
-            except TableCacheError as err:
-                warnings.warn(f"{err}; rebuilding it", stacklevel=2)
+    paths, keys = _table_paths(root, dataset, scene, ids, rirs, clips, sound_names, dtype)
+    cached = _read_cached_tables(paths, keys) if use_cache else {}
     todo = [j for j in range(len(sound_names)) if j not in cached]
     if todo:
-        gains = np.zeros((n, NUM_HEADINGS, n, 2), np.float32)
-        bad = np.zeros(2, np.int64)  # files read as empty (header only), files unreadable
-
-        def rows(r):
-            out = np.zeros((NUM_HEADINGS, n, 2, T), np.float32)
-            for h in range(NUM_HEADINGS):
-                for s in np.flatnonzero(mask[r]):
-                    path = rir_path(folder, h, int(ids[r]), int(ids[s]))
-                    try:
-                        x = read_rir(path, sr, T)
-                        if x is None:
-                            bad[0] += 1
-                    except UnreadableRirError:
-                        if on_bad_rir != "mask":
-                            raise
-                        bad[1] += 1
-                        x = None
-                    if x is None:
-                        mask[r, s] = False  # one bad heading masks the pair: rir_mask is per pair
-                        continue
-                    out[h, s] = x
-                    gains[r, h, s] = np.sqrt((x.astype(np.float64) ** 2).sum(axis=1))
-            out[:, ~mask[r]] = 0.0
-            gains[r, :, ~mask[r]] = 0.0
-            return out
-
-        values, scales = build_scene_table(rows, n, clips[todo], sr, dtype=dtype, progress=progress,
-                                           desc=f"{dataset}/{scene} spectrograms")
-        for i, j in enumerate(todo):
-            cached[j] = dict(values=values[i], scale=np.asarray(scales[i]), rir_mask=mask.copy(), gains=gains,
-                             bad_files=bad.copy())
+        built = _build_tables(folder, ids, rirs.pair_mask, clips[todo], info.sample_rate, dtype, on_bad_rir,
+                              progress, desc=f"{dataset}/{scene} spectrograms")
+        for j, entry in zip(todo, built):
+            cached[j] = entry
             if use_cache:
-                write_table(paths[j], keys[j], cached[j])
-        del values
-    first = cached[0]
-    mask = first["rir_mask"].astype(bool)
-    gains = first["gains"].astype(np.float32)
-    bad = first["bad_files"].astype(np.int64)
-    for j in range(1, len(sound_names)):
-        if not np.array_equal(cached[j]["rir_mask"], mask):
-            raise SoundSpacesError(f"{paths[j]}: cached mask disagrees with {paths[0]}; delete the cache folder "
-                                   f"{paths[0].parent}")
-    table = SceneTable(values=np.stack([cached[j]["values"] for j in range(len(sound_names))]),
-                       scale=np.array([cached[j]["scale"] for j in range(len(sound_names))], np.float32))
+                write_table(paths[j], keys[j], entry)
+    table, mask, gains, bad = _merge_tables(cached, paths)
     try:
-        sc = Scene.from_graph(xy, edges, g, name=f"{dataset}/{scene}", depth=depth, rgb=rgb, binaural_gain=gains,
-                              rir_mask=mask, sample_rate=sr, image_size=image_size)
+        sc = Scene.from_graph(xy, edges, info.grid_size, name=f"{dataset}/{scene}", depth=depth, rgb=rgb,
+                              binaural_gain=gains, rir_mask=mask, sample_rate=info.sample_rate,
+                              image_size=image_size)
     except SceneError as err:
         raise SoundSpacesError(f"{graph.graph_file}: {err}") from err
     sc = dataclasses.replace(sc, node_ids=ids.astype(np.int32))
     sc.validate()
-    absent = int((~rirs.present).sum())
-    stats = SceneAudioStats(missing_pairs=int((~mask).sum()), total_pairs=n * n, missing_files=absent,
-                            empty_files=int(rirs.empty.sum() + bad[0]), unreadable_files=int(bad[1]))
-    return (sc, table, stats, dropped_nodes, graph.dropped_edges, len(sound_names) - len(todo), len(todo),
-            ep_rows, ep_skipped)
+    n = ids.size
+    stats = SceneAudioStats(missing_pairs=int((~mask).sum()), total_pairs=n * n,
+                            missing_files=int((~rirs.present).sum()), empty_files=int(rirs.empty.sum() + bad[0]),
+                            unreadable_files=int(bad[1]))
+    return (sc, table, stats, graph.ids.size - keep.size, graph.dropped_edges, len(sound_names) - len(todo),
+            len(todo), ep_rows, ep_skipped)
+
+
+def _bank_nodes(graph: SceneGraph, grid_size: float):
+    """The graph's nodes the bank keeps, as ``(keep, remap, edges, xy)``.
+
+    keep i64[N]: indices into ``graph.ids`` of the largest connected component (docs/soundspaces.md:
+    MP3D houses can have several floors; SoundSpaces' own metadata script already drops components
+    under 10 nodes); remap i64[G]: the bank index of each of the G graph nodes, -1 when dropped
+    (``episode_rows`` maps episode positions through it); edges i64[E,2]: the kept edges in bank
+    indices; xy f64[N,2]: the nodes' plane positions. (``Scene.from_graph`` would drop the other
+    components too; the loader drops them first because episodes and RIR file names need ``remap``.)
+    """
+    keep = _largest_component(graph.ids.size, graph.edges)
+    remap = -np.ones(graph.ids.size, np.int64)
+    remap[keep] = np.arange(keep.size)
+    e = graph.edges[(remap[graph.edges[:, 0]] >= 0) & (remap[graph.edges[:, 1]] >= 0)]
+    xy = plane_from_habitat(graph.points[keep])
+    # Real points sit on the grid up to a constant sub-grid offset; remove it (exported scenes have none).
+    offset = xy[0] - grid_size * np.round(xy[0] / grid_size)
+    return keep, remap, remap[e], xy - offset
+
+
+def _table_paths(root: Path, dataset: str, scene: str, ids: np.ndarray, rirs: RirIndex, clips: np.ndarray,
+                 sound_names: Sequence[str], dtype: str) -> tuple[list[Path], list[str]]:
+    """Each sound's cache file and key (``_table_key``: the RIR files' names, sizes and mtimes, the clip
+    f32[T] and the storage type, so a changed download is never served stale), one table per
+    (scene, sound) under ``root/soundspaces-spectrograms-v<TABLE_VERSION>/<dataset>/<scene>/``."""
+    paths, keys = [], []
+    for j, name in enumerate(sound_names):
+        key = _table_key(dataset, scene, ids, rirs, clips[j], dtype)
+        paths.append(root / CACHE_SUBDIR / dataset / scene / f"{name}-{dtype}-{key[:16]}.npz")
+        keys.append(key)
+    return paths, keys
+
+
+def _read_cached_tables(paths: list[Path], keys: list[str]) -> dict[int, dict]:
+    """{sound index: cache entry} for the tables found under their key; a file that is stale or
+    damaged (``TableCacheError``) warns and is left out, so it is built again."""
+    cached = {}
+    for j, (path, key) in enumerate(zip(paths, keys)):
+        if path.exists():
+            try:
+                cached[j] = read_table(path, key)
+            except TableCacheError as err:
+                warnings.warn(f"{err}; rebuilding it", stacklevel=3)  # points at load_scene's caller
+    return cached
+
+
+def _build_tables(folder: Path, ids: np.ndarray, mask: np.ndarray, clips: np.ndarray, sample_rate: int,
+                  dtype: str, on_bad_rir: str, progress: bool, desc: str) -> list[dict]:
+    """Build the tables of the K clips f32[K,T] from the scene's RIR WAVs: one cache entry per clip,
+    ``values`` [N,4,N,65,F,2] of ``dtype``, ``scale`` f32[], and the parts every sound shares:
+    ``rir_mask`` bool[N,N], ``gains`` f32[N,4,N,2] (each ear's RIR L2 norm) and ``bad_files``
+    i64[2] (files read as empty, files unreadable and masked).
+
+    ``mask`` bool[N,N] starts as the index's ``pair_mask`` and is narrowed in place while reading.
+    """
+    n, T = ids.size, clips.shape[1]
+    gains = np.zeros((n, NUM_HEADINGS, n, 2), np.float32)
+    bad = np.zeros(2, np.int64)  # files read as empty (header only), files unreadable
+
+    def rows(r):
+        out = np.zeros((NUM_HEADINGS, n, 2, T), np.float32)
+        for h in range(NUM_HEADINGS):
+            for s in np.flatnonzero(mask[r]):
+                x = _read_pair_rir(rir_path(folder, h, int(ids[r]), int(ids[s])), sample_rate, T, on_bad_rir, bad)
+                if x is None:
+                    mask[r, s] = False  # one bad heading masks the pair: rir_mask is per pair
+                    continue
+                out[h, s] = x
+                gains[r, h, s] = np.sqrt((x.astype(np.float64) ** 2).sum(axis=1))
+        out[:, ~mask[r]] = 0.0
+        gains[r, :, ~mask[r]] = 0.0
+        return out
+
+    values, scales = build_scene_table(rows, n, clips, sample_rate, dtype=dtype, progress=progress, desc=desc)
+    built = [dict(values=values[i], scale=np.asarray(scales[i]), rir_mask=mask.copy(), gains=gains,
+                  bad_files=bad.copy()) for i in range(len(clips))]
+    return built
+
+
+def _read_pair_rir(path: Path, sample_rate: int, num_samples: int, on_bad_rir: str, bad: np.ndarray):
+    """f32[2,T] one heading's RIR, or None for a file that masks its pair: one read as empty (SoundSpaces
+    serves silence for it) counts in ``bad[0]``; with ``on_bad_rir="mask"`` an unreadable one counts
+    in ``bad[1]`` (otherwise ``UnreadableRirError`` propagates)."""
+    try:
+        x = read_rir(path, sample_rate, num_samples)
+        if x is None:
+            bad[0] += 1
+        return x
+    except UnreadableRirError:
+        if on_bad_rir != "mask":
+            raise
+        bad[1] += 1
+        return None
+
+
+def _merge_tables(cached: dict[int, dict], paths: list[Path]):
+    """The M sounds' cache entries as ``(SceneTable, rir_mask bool[N,N], gains f32[N,4,N,2], bad_files
+    i64[2])``. The mask, gains and counts come from sound 0: they depend on the RIR files only, and
+    every entry carries them so that a cache hit needs no WAV read. Every key covers the same RIR
+    files, so entries whose masks disagree mean an inconsistent cache, which is refused."""
+    first = cached[0]
+    mask = first["rir_mask"].astype(bool)
+    for j in range(1, len(paths)):
+        if not np.array_equal(cached[j]["rir_mask"], mask):
+            raise SoundSpacesError(f"{paths[j]}: cached mask disagrees with {paths[0]}; delete the cache folder "
+                                   f"{paths[0].parent}")
+    table = SceneTable(values=np.stack([cached[j]["values"] for j in range(len(paths))]),
+                       scale=np.array([cached[j]["scale"] for j in range(len(paths))], np.float32))
+    return table, mask, first["gains"].astype(np.float32), first["bad_files"].astype(np.int64)
 
 
 def load_soundspaces(data_dir, env: str, split: str, *, sound_split: str = "telephone", image_size: int = 128,
