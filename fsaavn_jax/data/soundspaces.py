@@ -898,6 +898,35 @@ def load_soundspaces(data_dir, env: str, split: str, *, sound_split: str = "tele
       SoundSpacesError naming the file: see the module docstring.
     """
     t0 = time.perf_counter()
+    data_dir = _check_load_arguments(data_dir, env, split, sound_split, dtype, on_bad_rir)
+    info = DATASETS[env]
+    episodes = read_episodes(data_dir, env, split, sound_split, episodes_split)
+    names = _scene_names(data_dir, episodes, scenes, num_scenes)
+    sound_names = split_sound_names(episodes, sound_split, episodes.files[0]) if sounds is None else list(sounds)
+    if not sound_names:
+        raise ValueError("sounds must name at least one sound")
+    clips = load_clips(data_dir, sound_names, info.sample_rate)
+    loaded, t_tables = [], 0.0
+    for scene in names:
+        t1 = time.perf_counter()
+        loaded.append(load_scene(data_dir, env, scene, clips, sound_names, image_size=image_size, dtype=dtype,
+                                 cache_dir=cache_dir, use_cache=use_cache, on_bad_rir=on_bad_rir,
+                                 episodes=episodes.by_scene[scene], sound_split=sound_split, progress=progress))
+        t_tables += time.perf_counter() - t1
+    out_scenes = [x[0] for x in loaded]
+    bank = SceneBank.stack(out_scenes, max_nodes=max_nodes, num_slots=num_slots)
+    source = SpectrogramTable.stack([x[1] for x in loaded], [s.rir_mask for s in out_scenes], sound_names,
+                                    info.sample_rate, max_nodes=bank.max_nodes, num_slots=bank.num_slots)
+    source.check_matches(bank)
+    report = _load_report(env, split, sound_split, episodes, names, sound_names, loaded, bank, source, t0, t_tables)
+    if verbose:
+        print(report.summary(), file=sys.stderr)
+    return bank, source, report
+
+
+def _check_load_arguments(data_dir, env: str, split: str, sound_split: str, dtype: str, on_bad_rir: str) -> Path:
+    """``load_soundspaces``' argument checks, before any file is read: ``ValueError`` for a bad value,
+    ``SoundSpacesError`` for a missing data folder; returns ``data_dir`` as a Path."""
     if env not in DATASETS:
         raise ValueError(f"env must be one of {sorted(DATASETS)}, got {env!r}")
     if split not in ("train", "val", "test"):
@@ -911,8 +940,13 @@ def load_soundspaces(data_dir, env: str, split: str, *, sound_split: str = "tele
     data_dir = Path(data_dir)
     if not data_dir.is_dir():
         raise SoundSpacesError(f"{data_dir}: SoundSpaces data directory is missing")
-    info = DATASETS[env]
-    episodes = read_episodes(data_dir, env, split, sound_split, episodes_split)
+    return data_dir
+
+
+def _scene_names(data_dir: Path, episodes: Episodes, scenes: Sequence[str] | None,
+                 num_scenes: int | None) -> list[str]:
+    """The scenes to load, in bank slot order: the split's (those its episode files name, sorted) or
+    ``scenes`` (each must have episodes in the split), then the first ``num_scenes`` of them."""
     names = sorted(episodes.by_scene)
     if scenes is not None:
         unknown = [s for s in scenes if s not in episodes.by_scene]
@@ -921,50 +955,46 @@ def load_soundspaces(data_dir, env: str, split: str, *, sound_split: str = "tele
         names = list(scenes)
     if num_scenes is not None:
         names = names[: int(num_scenes)]
-    sound_names = split_sound_names(episodes, sound_split, episodes.files[0]) if sounds is None else list(sounds)
-    if not sound_names:
-        raise ValueError("sounds must name at least one sound")
-    clips = load_clips(data_dir, sound_names, info.sample_rate)
-    out_scenes, tables, audio, dn, de = [], [], {}, {}, {}
+    return names
+
+
+def _episode_table(loaded: list[tuple], bank: SceneBank, episodes_file: Path):
+    """``(rows, skipped, EpisodeTable)`` of the playable episodes of every loaded scene (``load_scene``
+    results, in slot order): the rows in file order with ``scene`` set to the bank slot, the skip
+    counts summed over scenes. None playable raises ``SoundSpacesError`` naming ``episodes_file``."""
     ep_rows, ep_skipped = [], {}
-    hits = misses = 0
-    t_tables = 0.0
-    for scene in names:
-        t1 = time.perf_counter()
-        sc, table, stats, dropped_n, dropped_e, h, m, rows, skipped = load_scene(
-            data_dir, env, scene, clips, sound_names, image_size=image_size, dtype=dtype, cache_dir=cache_dir,
-            use_cache=use_cache, on_bad_rir=on_bad_rir, episodes=episodes.by_scene[scene], sound_split=sound_split,
-            progress=progress)
-        ep_rows += [dict(r, scene=len(out_scenes)) for r in rows]  # the scene's bank slot
+    for slot, (*_, rows, skipped) in enumerate(loaded):
+        ep_rows += [dict(r, scene=slot) for r in rows]  # the scene's bank slot
         for k, v in skipped.items():
             ep_skipped[k] = ep_skipped.get(k, 0) + v
-        t_tables += time.perf_counter() - t1
-        out_scenes.append(sc)
-        tables.append(table)
-        audio[scene], dn[scene], de[scene] = stats, dropped_n, dropped_e
-        hits, misses = hits + h, misses + m
-    bank = SceneBank.stack(out_scenes, max_nodes=max_nodes, num_slots=num_slots)
-    source = SpectrogramTable.stack(tables, [s.rir_mask for s in out_scenes], sound_names, info.sample_rate,
-                                    max_nodes=bank.max_nodes, num_slots=bank.num_slots)
-    source.check_matches(bank)
     if not ep_rows:
-        raise SoundSpacesError(f"{episodes.files[0]}: none of the {sum(ep_skipped.values())} episodes of the loaded "
+        raise SoundSpacesError(f"{episodes_file}: none of the {sum(ep_skipped.values())} episodes of the loaded "
                                f"scenes can be played ({ep_skipped})")
     table_of_episodes = EpisodeTable.from_rows(ep_rows)
     table_of_episodes.check_matches(bank)
-    report = LoadReport(
+    return ep_rows, ep_skipped, table_of_episodes
+
+
+def _load_report(env: str, split: str, sound_split: str, episodes: Episodes, names: list[str],
+                 sound_names: Sequence[str], loaded: list[tuple], bank: SceneBank, source: SpectrogramTable,
+                 t0: float, t_tables: float) -> LoadReport:
+    """The ``LoadReport`` of the scenes ``names`` from their ``load_scene`` results (in slot order),
+    with the ``EpisodeTable`` of their playable episodes (``_episode_table``, which raises when there
+    are none); ``load_seconds`` counts from ``t0``, ``table_seconds`` is the scenes' own time."""
+    ep_rows, ep_skipped, table_of_episodes = _episode_table(loaded, bank, episodes.files[0])
+    out_scenes = [x[0] for x in loaded]
+    return LoadReport(
         dataset=env, split=split, sound_split=sound_split, episodes_split=episodes.split_dir, scenes=names,
         nodes=[s.num_nodes for s in out_scenes], sounds=list(sound_names),
-        episodes=sum(len(episodes.by_scene[s]) for s in names), audio=audio, dropped_nodes=dn, dropped_edges=de,
+        episodes=sum(len(episodes.by_scene[s]) for s in names),
+        audio={s: x[2] for s, x in zip(names, loaded)}, dropped_nodes={s: x[3] for s, x in zip(names, loaded)},
+        dropped_edges={s: x[4] for s, x in zip(names, loaded)},
         node_ids={s: sc.node_ids.copy() for s, sc in zip(names, out_scenes)},
-        table_cache_hits=hits, table_cache_misses=misses, load_seconds=time.perf_counter() - t0,
-        table_seconds=t_tables, bank_bytes=sum(x.nbytes for x in jax.tree_util.tree_leaves(bank)),
-        audio_bytes=source.nbytes, scene_objects=out_scenes, episode_table=table_of_episodes,
-        episode_ids=[r["episode_id"] for r in ep_rows], episodes_skipped=ep_skipped,
-        geodesic_agreement=table_of_episodes.geodesic_agreement(bank))
-    if verbose:
-        print(report.summary(), file=sys.stderr)
-    return bank, source, report
+        table_cache_hits=sum(x[5] for x in loaded), table_cache_misses=sum(x[6] for x in loaded),
+        load_seconds=time.perf_counter() - t0, table_seconds=t_tables,
+        bank_bytes=sum(x.nbytes for x in jax.tree_util.tree_leaves(bank)), audio_bytes=source.nbytes,
+        scene_objects=out_scenes, episode_table=table_of_episodes, episode_ids=[r["episode_id"] for r in ep_rows],
+        episodes_skipped=ep_skipped, geodesic_agreement=table_of_episodes.geodesic_agreement(bank))
 
 
 # ------------------------------------------------------------------------------------ exporting
