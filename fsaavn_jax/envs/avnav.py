@@ -81,7 +81,7 @@ class EnvConfig:
         carries the intercept. Off by default and in training: orbax restores a checkpoint only
         into a state of the same structure, so one more field in the training state would make
         every existing checkpoint unreadable (a resume would set them all aside as broken).
-        ``evaluate.py`` turns it on; its states are never checkpointed.
+        ``evaluate/run.py`` turns it on; its states are never checkpointed.
     """
 
     modality: str = "depth"

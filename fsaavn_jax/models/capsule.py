@@ -33,7 +33,7 @@ def squash(s: jax.Array, axis: int = -1, eps: float = 1e-8) -> jax.Array:
 def dynamic_routing(u_hat: jax.Array, iterations: int = 3) -> jax.Array:
     """Routing by agreement. u_hat f32[B,Nin,Nout,D] (predictions) -> f32[B,Nout,D] (output caps)."""
     # Iteration 0 has logits b = 0, i.e. uniform couplings 1/Nout; written out directly because
-    # XLA otherwise constant-folds softmax(zeros[B,Nin,Nout]) at compile time (11 s at B=160).
+    # XLA otherwise constant-folds softmax(zeros[B,Nin,Nout]) at compile time (docs/benchmarks.md, 'models/capsule.py').
     v = squash(jnp.sum(u_hat, axis=1) / u_hat.shape[2])
     b = None
     for _ in range(iterations - 1):

@@ -254,8 +254,7 @@ def apply_in_chunks(policy: ActorCritic, variables, hidden: jax.Array, xs: tuple
     of a backward pass to one chunk's activations (the encoders' activations and im2col patches
     are about 7 MB per sample at the paper's sizes, 5 GB for a 150 x 5 minibatch, and far more
     with the ViT, whose backward pass at 640 samples did not fit in 24 GB), at the price of a
-    second forward pass of the encoders: on the 2-core development CPU training was 23-32 %
-    slower with chunks of 25-50 samples (docs/benchmarks.md).
+    second forward pass of the encoders (its cost: docs/benchmarks.md, ``--encoder-chunk``).
     """
     obs, done = xs
     t, b = done.shape
