@@ -139,6 +139,12 @@ class WaypointAgentEnv:
         always give the same macro step. ``macro_step_from_draws`` takes those directly."""
         return self.macro_step_from_draws(self.macro_draws(draws), state, action, params)
 
+    def trace_from_draws(self, draws, state: WaypointAgentState, action, params: WaypointAgentParams) -> dict:
+        """The low-level steps of ``step_from_draws(draws, state, action, params)``
+        (``WaypointEnv.trace_from_draws``: ``taken`` bool[K], ``action``, ``agent_node``, ``heading``,
+        ``target_node`` i32[K]), for ``evaluate --render``."""
+        return self.waypoint.trace_from_draws(self.macro_draws(draws), _as_waypoint_state(state), action, params)
+
     def macro_draws(self, draws) -> jax.Array:
         """f32[K, NUM_MACRO_DRAWS] the macro step's uniforms, a pure function of f32[NUM_DRAWS] ``draws``."""
         bits = jax.lax.bitcast_convert_type(jnp.asarray(draws, jnp.float32), jnp.uint32)

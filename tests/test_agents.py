@@ -144,7 +144,8 @@ def test_ppo_scores_the_masked_distribution(tiny_avwan):
 
 @pytest.mark.slow
 def test_tiny_avwan_trains_resumes_and_evaluates(tmp_path, capsys):
-    from fsaavn_jax.evaluate import evaluate_run
+    from fsaavn_jax.analysis import plots
+    from fsaavn_jax.evaluate import evaluate_run, read_records
 
     run_dir = tmp_path / "avwan"
     main([*SMALL, "--agent", "avwan", "--num-updates", "2", "--out", str(tmp_path), "--name", "avwan"])
@@ -159,8 +160,12 @@ def test_tiny_avwan_trains_resumes_and_evaluates(tmp_path, capsys):
     report = evaluate_run(str(run_dir), episodes=4, trials=1, batch_size=2, progress=False)
     assert report["model"]["method"] == "AV-WaN" and report["checkpoint_update"] == 4
     assert report["metrics"]["NAT"]["mean"] >= 1  # measured in low-level steps
-    with pytest.raises(ValueError, match="--render"):
-        evaluate_run(str(run_dir), episodes=4, trials=1, batch_size=2, progress=False, render=1)
+    # --render replays the waypoints at the low level: one GIF frame per low-level step and the start.
+    out_dir = tmp_path / "render-eval"
+    evaluate_run(str(run_dir), episodes=2, trials=1, batch_size=2, progress=False, render=1, out_dir=str(out_dir))
+    [record] = [r for r in read_records(str(out_dir / "episodes.jsonl")) if r["episode"] == 0]
+    frames = plots.read_gif(str(out_dir / "render" / "trial0_ep0000.gif"))
+    assert len(frames) == record["num_actions"] + 1 and (out_dir / "render" / "trial0_ep0000.png").exists()
 
 
 @pytest.mark.slow

@@ -118,6 +118,42 @@ def test_compiles_once_under_vmap_and_a_scene_swap(replica, batched):
     assert wenv.action_space().contains(np.int32(80)) and not wenv.action_space().contains(np.int32(81))
 
 
+def test_trace_lists_the_low_level_steps_of_the_macro_step(replica):
+    """``trace_from_draws`` (for ``evaluate --render``) lists exactly the steps ``step_from_draws``
+    takes: as many as it counts, first; and their actions, replayed through the step-level env with
+    the macro step's draws, pass through the traced positions to the macro step's own end state."""
+    env = AVNavEnv(SceneBank.stack(replica, max_nodes=128), EnvConfig(modality="depth", reward="paper"))
+    wenv = WaypointEnv(env, CONFIG)
+    params = wenv.default_params
+    params = params.replace(env=params.env.replace(max_steps=30))  # an episode ends inside a macro step
+    step, trace = jax.jit(wenv.step_from_draws), jax.jit(wenv.trace_from_draws)
+    low = jax.jit(env.step_from_draws)
+    rng = np.random.default_rng(1)
+    obs, state = jax.jit(wenv.reset_from_draws)(sample_draws(jax.random.PRNGKey(5)), params)
+    ends = steps = 0
+    for i in range(12):
+        mask = np.asarray(wenv.action_mask(obs))
+        action = jnp.int32(rng.choice(np.flatnonzero(mask)))
+        draws = sample_macro_draws(jax.random.PRNGKey(100 + i), CONFIG.max_low_level_steps)
+        rows = jax.device_get(trace(draws, state, action, params))
+        obs, new, _, done, info = jax.device_get(step(draws, state, action, params))
+        n = int(info["num_low_level_steps"])
+        np.testing.assert_array_equal(rows["taken"], np.arange(CONFIG.max_low_level_steps) < n)
+        es = state.env
+        for k in range(n):
+            _, es, _, d, inf = low(draws[k, :NUM_DRAWS], es, jnp.int32(rows["action"][k]), params.env)
+            seen = (inf["agent_final_node"], inf["agent_final_heading"]) if d else (es.agent_node, es.heading)
+            assert (int(rows["agent_node"][k]), int(rows["heading"][k])) == tuple(map(int, seen)), (i, k)
+            assert int(rows["target_node"][k]) == int(inf["target_final_node"]), (i, k)
+            assert bool(d) == (k == n - 1 and bool(done)), (i, k)
+        for f in ("agent_node", "heading", "target_node", "step_count"):
+            assert int(getattr(es, f)) == int(getattr(new.env, f)), (i, f)
+        ends += bool(done)
+        steps += n
+        state = new
+    assert ends >= 1 and steps > 12, (ends, steps)  # an episode ended, and waypoints took several steps
+
+
 # ------------------------------------------------------------------------------ scripted corridor
 CORRIDOR = "#########\n#.......#\n#########"  # nodes 0..6 from west to east, 0.5 m grid
 

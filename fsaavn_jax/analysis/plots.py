@@ -23,9 +23,10 @@ from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 from PIL import Image
 
+from fsaavn_jax.conventions import ACTION_NAMES
+
 AGENT_COLOUR = "#1f5fd6"
 TARGET_COLOUR = "#d62728"
-ACTION_NAMES = ("STOP", "FORWARD", "LEFT", "RIGHT")
 # Unit vectors of the four headings (east, north, west, south), as scene.HEADING_STEPS.
 HEADING_VECTORS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
 # Video frame: 12.8 x 3.6 inches at 100 dpi.

@@ -208,6 +208,47 @@ class WaypointEnv:
           ``num_low_level_steps`` i32[], ``reached_waypoint`` bool[] (reached, or the episode ended:
           the reference's ``reaching_waypoint``) and ``cant_reach_waypoint`` bool[].
         """
+        cond, body, carry0 = self._macro_loop(draws, state, action, params)
+        c = jax.lax.while_loop(cond, body, carry0)
+        new_state = c["state"]
+        info = dict(c["info"])
+        info["num_low_level_steps"] = c["k"]  # a step found unreachable is not taken
+        info["reached_waypoint"] = c["done"] | c["reached"]
+        info["cant_reach_waypoint"] = c["cant"]
+        obs = {**c["obs"], **self.observe_maps(new_state, params)}
+        return obs, new_state, c["reward"], c["done"], info
+
+    def trace_from_draws(self, draws: jnp.ndarray, state: WaypointState, action: jnp.ndarray,
+                         params: WaypointParams) -> dict:
+        """The low-level steps that ``step_from_draws`` takes with the same arguments, one row per k.
+
+        The same loop body, run as a fixed K-step scan that leaves the carry unchanged once the
+        macro action has ended (pictures of a waypoint agent's episode need its path, which the
+        macro step's ``while_loop`` does not keep).
+
+        Returns:
+          dict of ``taken`` bool[K] (row k is a low-level step taken; the taken rows come first,
+          ``info["num_low_level_steps"]`` of them), ``action`` i32[K] the low-level action, and
+          ``agent_node``, ``heading``, ``target_node`` i32[K] where agent and target are after it
+          (on the step that ends the episode: where it ended, before the env's reset).
+        """
+        cond, body, carry0 = self._macro_loop(draws, state, action, params)
+
+        def scan_body(c, _):
+            go = cond(c)
+            n = jax.tree_util.tree_map(lambda a, b: jnp.where(go, a, b), body(c), c)
+            es, info, done = n["state"].env, n["info"], n["done"]
+            row = dict(taken=n["k"] > c["k"], action=n["action"],
+                       agent_node=jnp.where(done, info["agent_final_node"], es.agent_node),
+                       heading=jnp.where(done, info["agent_final_heading"], es.heading),
+                       target_node=info["target_final_node"])
+            return n, row
+
+        _, rows = jax.lax.scan(scan_body, carry0, None, length=self.config.max_low_level_steps)
+        return rows
+
+    def _macro_loop(self, draws: jnp.ndarray, state: WaypointState, action: jnp.ndarray, params: WaypointParams):
+        """(cond, body, carry0) of one macro action's loop over low-level steps (module docstring)."""
         env, cfg, geo = self.env, self.config, params.geometry
         action = jnp.asarray(action, jnp.int32)
         stop = action == cfg.stop_index
@@ -218,7 +259,7 @@ class WaypointEnv:
         zeros = lambda tree: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), tree)
         carry0 = dict(k=jnp.int32(0), state=state, obs=zeros(obs_shape), info=zeros(info_shape),
                       reward=jnp.float32(0.0), done=jnp.bool_(False), finished=jnp.bool_(False),
-                      reached=jnp.bool_(False), cant=jnp.bool_(False))
+                      reached=jnp.bool_(False), cant=jnp.bool_(False), action=jnp.int32(-1))
 
         def cond(c):
             return (c["k"] < cfg.max_low_level_steps) & ~c["finished"]
@@ -243,16 +284,10 @@ class WaypointEnv:
             maps = jax.tree_util.tree_map(lambda a_, b_: jnp.where(collided, a_, b_), base, seen)
             reached = ~done & jnp.all(self.agent_cell(es, params) == goal)
             new = dict(k=k + 1, state=WaypointState(env=es, maps=maps), obs=obs, info=info,
-                       reward=c["reward"] + r, done=done, finished=done | reached, reached=reached, cant=cant)
+                       reward=c["reward"] + r, done=done, finished=done | reached, reached=reached, cant=cant,
+                       action=a)
             # Unreachable from the second step on: the macro action ends before stepping.
             old = dict(c, finished=jnp.bool_(True), cant=jnp.bool_(True))
             return jax.tree_util.tree_map(lambda o, n: jnp.where(cant, o, n), old, new)
 
-        c = jax.lax.while_loop(cond, body, carry0)
-        new_state = c["state"]
-        info = dict(c["info"])
-        info["num_low_level_steps"] = c["k"]  # a step found unreachable is not taken
-        info["reached_waypoint"] = c["done"] | c["reached"]
-        info["cant_reach_waypoint"] = c["cant"]
-        obs = {**c["obs"], **self.observe_maps(new_state, params)}
-        return obs, new_state, c["reward"], c["done"], info
+        return cond, body, carry0

@@ -75,6 +75,11 @@ class EpisodeSet:
             raise ValueError(f"{path} is not an episode set written by fsaavn_jax.evaluate: {e}") from e
 
 
+def step_draws(step_key: jnp.ndarray, i) -> jnp.ndarray:
+    """f32[NUM_DRAWS] the env's uniforms at step ``i`` of the trial whose key is ``step_key`` u32[2]."""
+    return jax.random.uniform(jax.random.fold_in(step_key, i), (avnav.NUM_DRAWS,))
+
+
 def make_episode_set(env: str, scene_split: str, sound_split: str, episodes: int = DEFAULT_EPISODES,
                      trials: int = DEFAULT_TRIALS, seed: int = 0, dataset_episodes: int | None = None) -> EpisodeSet:
     """The episode set of (env family, scene split, sound split): the same for every model.

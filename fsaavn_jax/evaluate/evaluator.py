@@ -19,7 +19,7 @@ import numpy as np
 
 from fsaavn_jax.envs import MEASUREMENTS, AVNavEnv
 from fsaavn_jax.envs import avnav
-from fsaavn_jax.evaluate.episode_set import EpisodeSet
+from fsaavn_jax.evaluate.episode_set import EpisodeSet, step_draws
 from fsaavn_jax.metrics import DYNAMIC_KEYS, compute_metrics
 
 # The identifiers the env puts in ``info`` next to the measurements, and what the records keep.
@@ -214,8 +214,7 @@ def _step(loop: _Loop, params, jobs: dict, c: dict) -> dict:
     safe = jnp.clip(job, 0, loop.num_jobs - 1)
     hidden, action = _act(loop, params, jobs, c, safe)
     # Step i of a job uses uniform(fold_in(its step key, i)): the same target motion in every slot.
-    draws = jax.vmap(lambda k, i: jax.random.uniform(jax.random.fold_in(k, i), (avnav.NUM_DRAWS,)))(
-        jobs["step_keys"][safe], t)
+    draws = jax.vmap(step_draws)(jobs["step_keys"][safe], t)
     _, state2, _, done, info = loop.step(draws, c["state"], action, loop.env_params)
     ended = live & done
     out = _record_step(loop, c["out"], job, live, ended, t, action, state2, done, info)

@@ -18,7 +18,6 @@ import sys
 import jax
 import numpy as np
 
-from fsaavn_jax.envs import AVNavEnv
 from fsaavn_jax.evaluate.episode_set import (
     DEFAULT_EPISODES,
     DEFAULT_TRIALS,
@@ -56,7 +55,7 @@ def evaluate_run(run_dir: str, split: str = "test", episodes: int = DEFAULT_EPIS
     if split not in SCENE_SPLITS:
         raise ValueError(f"--split must be one of {SCENE_SPLITS}, got {split!r}")
     loaded, config = _load_config(run_dir, update, seed_index, audio)
-    env, env_params, where, scene_objects = _build_eval_env(config, split, render)
+    env, env_params, where, scene_objects = _build_eval_env(config, split)
     # Every source names its sounds; the placeholder's one is "placeholder".
     sounds = list(env_params.audio.sound_names)
     scenes = [s.name for s in scene_objects]
@@ -101,17 +100,13 @@ def _load_config(run_dir: str, update: int | None, seed_index: int, audio: str |
     return loaded, config
 
 
-def _build_eval_env(config, split: str, render: int):
+def _build_eval_env(config, split: str):
     """(env, env_params, where, scene objects) of ``runs.build_env`` on the scene split, the env
     measuring DSPL/DSNA's intercept (``with_dynamic_metrics``)."""
     from fsaavn_jax.runs import build_env
 
     env, env_params, where, scene_objects = build_env(config, split, with_scenes=True)
-    env = with_dynamic_metrics(env)
-    if render and not isinstance(env, AVNavEnv):  # a waypoint agent (agents.py): macro steps, not drawn yet
-        raise ValueError(f"--render draws step-level episodes; the {config.agent} agent's waypoint episodes are "
-                         "not rendered (evaluate without --render)")
-    return env, env_params, where, scene_objects
+    return with_dynamic_metrics(env), env_params, where, scene_objects
 
 
 def _store_episode_set(eset: EpisodeSet, set_path: str) -> None:
