@@ -513,9 +513,9 @@ def scene_acoustics(plan: FloorPlan, scene, sample_rate: int | None = None, max_
 
 
 # -------------------------------------------------------------------------------------- rendering
-# FFT sizes 2^a * m: XLA's CPU FFT is fastest on these smooth lengths. For 1 s at 44.1 kHz the
-# smallest is 92160 = 2^11 * 45, which ran 1.5x faster than 131072 = 2^17 here (rfft + irfft of
-# 64 rows: 43 ms against 66 ms; 88200 = 2^3 3^2 5^2 7^2 took 73 ms).
+# FFT sizes 2^a * m: XLA's CPU FFT is fastest on these smooth lengths; for 1 s at 44.1 kHz the
+# smallest is 92160 = 2^11 * 45, faster than both the next power of two and 2T itself
+# (docs/benchmarks.md, "audio/acoustics.py: smooth FFT lengths").
 _FFT_FACTORS = (1, 3, 5, 9, 15, 45)
 
 

@@ -183,8 +183,8 @@ def render_scene_table(taps, num_nodes: int, *, scene_idx: int = 0, dtype: str =
     Returns (values [M, N, 4, N, 65, F, 2] of ``dtype``, scale f32[M]); decode as ``values * scale``.
     The entries are the env's own render (``TapBank.spectrogram``, the exact one), so a table run
     sees the observations of a render run up to the storage's quantisation. Why the TapBank and not
-    a numpy RIR per entry: the RIR (about 10 ms each) was the larger part of the build; the
-    batched render costs a few ms per spectrogram (docs/audio.md, "Build time"). ``batch``
+    a numpy RIR per entry: the RIR was the larger part of the build, and the batched render is far
+    cheaper per spectrogram (docs/benchmarks.md, "audio/procedural_table.py"). ``batch``
     (heading, source) pairs are rendered per compiled call, one shape for every call.
     """
     m, n = taps.num_sounds, int(num_nodes)
