@@ -221,10 +221,27 @@ def _layout_corridor(family: str, kind: str, rng) -> _Layout:
     L-shaped footprint. Offices: open-plan area at the end, private offices, a meeting room, a
     kitchenette and restrooms. Hotels: a lobby at the end and guest rooms, each a bedroom with an
     en-suite bathroom by its door.
+
+    The steps below draw from ``rng`` in this order (a scene is a function of its seed).
     """
     g = FAMILIES[family]["grid_size"]
-    # Sizes in metres: corridor length, depth of the room bands on its two sides, corridor width,
-    # depth of the large room at its west end, and the range of room widths along it.
+    length, band, corridor, end, room_w = _corridor_sizes(kind, rng)
+    nl, ne, nc = _cells(length, g), _cells(end, g), _cells(corridor, g)
+    ns, nn = _cells(band[0], g), _cells(band[1], g)
+    nx, ny = ne + nl, ns + nc + nn
+    lay = _Layout(nx, ny, g)
+    hall = lay.add("corridor", ne, nx, ns, ns + nc)
+    band_rects = _band_rects(kind, g, ne, nx, (ns, nc, nn), room_w, rng)
+    end_rooms = _end_rooms(lay, kind, ne, ny, rng)
+    plain, suites = _band_rooms(lay, kind, band_rects, rng)
+    _type_corridor_rooms(lay, kind, plain, suites, end_rooms, rng)
+    _corridor_doors(lay, kind, hall, plain, suites, end_rooms, rng)
+    return lay
+
+
+def _corridor_sizes(kind: str, rng):
+    """Sizes in metres: corridor length, depth of the room bands on its two sides, corridor width,
+    depth of the large room at its west end, and the range of room widths along it."""
     if kind == "hotel":
         length, band = rng.uniform(14.0, 26.0), (rng.uniform(5.0, 6.5), rng.uniform(5.0, 6.5))
         corridor, end, room_w = 2.0, rng.uniform(4.0, 6.0), (3.0, 4.0)
@@ -234,12 +251,15 @@ def _layout_corridor(family: str, kind: str, rng) -> _Layout:
     else:  # home
         length, band = rng.uniform(10.0, 20.0), (rng.uniform(3.0, 6.0), rng.uniform(3.0, 6.0))
         corridor, end, room_w = float(rng.choice([1.0, 2.0])), rng.uniform(5.0, 8.0), (3.0, 5.0)
-    nl, ne, nc = _cells(length, g), _cells(end, g), _cells(corridor, g)
-    ns, nn = _cells(band[0], g), _cells(band[1], g)
-    nx, ny = ne + nl, ns + nc + nn
-    lay = _Layout(nx, ny, g)
-    hall = lay.add("corridor", ne, nx, ns, ns + nc)
-    band_rooms = []
+    return length, band, corridor, end, room_w
+
+
+def _band_rects(kind: str, g: float, ne: int, nx: int, depths, room_w, rng):
+    """[((i0, i1, j0, j1), south)]: the rooms of the two bands along the corridor, in cells, west to
+    east, south band first. ``depths`` (ns, nc, nn): south band, corridor, north band in cells."""
+    ns, nc, nn = depths
+    ny = ns + nc + nn
+    out = []
     # An L-shaped footprint: the north band stops short.
     cut = _cells(rng.uniform(3.0, 6.0), g) if (kind == "home" and nn and rng.random() < 0.5) else 0
     for (j0, j1, i_hi) in ((0, ns, nx), (ns + nc, ny, nx - cut)):
@@ -254,21 +274,32 @@ def _layout_corridor(family: str, kind: str, rng) -> _Layout:
             two = _cells(2.0, g)
             widths[k:k + 1] = [two, widths[k] - two] if rng.random() < 0.5 else [widths[k] - two, two]
         for wcells in widths:
-            band_rooms.append(((x, x + wcells, j0, j1), j0 == 0))
+            out.append(((x, x + wcells, j0, j1), j0 == 0))
             x += wcells
-    end_rooms = []
-    if ne:
-        if kind == "home" and rng.random() < 0.7:
-            # The kitchen takes 3-4 m of one end, the living room the rest.
-            kd = min(_cells(rng.uniform(3.0, 4.0), g), ny - _cells(3.0, g))
-            if rng.random() < 0.5:
-                end_rooms = [lay.add("living", 0, ne, kd, ny), lay.add("kitchen", 0, ne, 0, kd)]
-            else:
-                end_rooms = [lay.add("living", 0, ne, 0, ny - kd), lay.add("kitchen", 0, ne, ny - kd, ny)]
-        else:
-            end_rooms = [lay.add({"home": "living", "office": "office", "hotel": "lobby"}[kind], 0, ne, 0, ny)]
+    return out
+
+
+def _end_rooms(lay: _Layout, kind: str, ne: int, ny: int, rng) -> list[int]:
+    """The room(s) at the corridor's west end: [living, kitchen], [one room], or [] (no end)."""
+    if not ne:
+        return []
+    g = lay.g
+    if kind == "home" and rng.random() < 0.7:
+        # The kitchen takes 3-4 m of one end, the living room the rest.
+        kd = min(_cells(rng.uniform(3.0, 4.0), g), ny - _cells(3.0, g))
+        if rng.random() < 0.5:
+            return [lay.add("living", 0, ne, kd, ny), lay.add("kitchen", 0, ne, 0, kd)]
+        return [lay.add("living", 0, ne, 0, ny - kd), lay.add("kitchen", 0, ne, ny - kd, ny)]
+    return [lay.add({"home": "living", "office": "office", "hotel": "lobby"}[kind], 0, ne, 0, ny)]
+
+
+def _band_rooms(lay: _Layout, kind: str, band_rects, rng):
+    """(plain, suites): the band rooms added to ``lay``; ``plain`` open on the corridor, ``suites``
+    (outer, inner) pairs where the inner room (a hotel's bathroom, a deep room's back half) is
+    reached through the outer one."""
+    g = lay.g
     plain, suites = [], []
-    for (i0, i1, j0, j1), south in band_rooms:
+    for (i0, i1, j0, j1), south in band_rects:
         if kind == "hotel" and (i1 - i0) * g >= 3.0:
             # Guest room: the bathroom sits by the corridor, beside the entry strip.
             bw, bd = _cells(rng.uniform(1.8, 2.2), g), _cells(rng.uniform(2.0, 2.5), g)
@@ -287,6 +318,11 @@ def _layout_corridor(family: str, kind: str, rng) -> _Layout:
             suites.append((outer, inner))
         else:
             plain.append(lay.add("bedroom", i0, i1, j0, j1))
+    return plain, suites
+
+
+def _type_corridor_rooms(lay: _Layout, kind: str, plain, suites, end_rooms, rng) -> None:
+    """Room types of a home's or an office's band rooms (a hotel's keep their bedroom and bathroom)."""
     if kind == "home":
         inner_rooms = [b for _, b in suites]
         _assign_home_types(lay, plain + inner_rooms, rng, have_kitchen=len(end_rooms) == 2,
@@ -302,7 +338,11 @@ def _layout_corridor(family: str, kind: str, rng) -> _Layout:
             lay.types[big[-1]] = RT["meeting"]
         if not end_rooms and len(big) > 1:
             lay.types[big[-2]] = RT["office"]
-    # Doors: every corridor-side room to the corridor, inner rooms to their outer room.
+
+
+def _corridor_doors(lay: _Layout, kind: str, hall: int, plain, suites, end_rooms, rng) -> None:
+    """Doors: every corridor-side room to the corridor, inner rooms to their outer room, and the end
+    room(s) joined to the corridor (and to each other)."""
     for r in plain + [a for a, _ in suites if a not in plain]:
         lay.door(hall, r, rng)
     for a, b in suites:
@@ -318,7 +358,6 @@ def _layout_corridor(family: str, kind: str, rng) -> _Layout:
             lay.door(hall, kitchen, rng)
     elif end_rooms:
         _join(lay, hall, end_rooms[0], rng, p_open=0.5 if kind == "office" else 1.0)
-    return lay
 
 
 def _join(lay: _Layout, a: int, b: int, rng, p_open: float) -> None:
