@@ -296,13 +296,20 @@ class LoadedRun:
         return p if self.config.num_seeds == 1 else jax.tree_util.tree_map(lambda x: x[seed_index], p)
 
 
-def load_run(run_dir: str, update: int | None = None) -> LoadedRun:
+def load_run(run_dir: str, update: int | None = None, audio: str | None = None) -> LoadedRun:
     """Restore the checkpoint ``update`` (default: the newest) of the run in ``run_dir``.
+
+    ``audio`` builds the run's env with that audio source ("render", "table", "placeholder")
+    instead of its own. The checkpoint does not depend on it (``RunnerState`` holds no audio, and
+    every source serves the same spectrogram shape), so ``evaluate``, which builds its own env on
+    the evaluation split, loads with "placeholder": a run trained on the 7.2 GB audio tables then
+    restores without loading (on a fresh machine: building) its training tables.
 
     Raises ``CheckpointError`` naming the run when it has no checkpoint (or not that one), or the
     checkpoint's directory when it does not restore; nothing is created in ``run_dir``.
     """
     config = read_config(run_dir)
+    build_config = config if audio is None else dataclasses.replace(config, audio=audio)
     ckpt = Checkpointer(run_dir, keep=config.keep_checkpoints, create=False)
     try:
         if not ckpt.updates():
@@ -310,7 +317,7 @@ def load_run(run_dir: str, update: int | None = None) -> LoadedRun:
         update = ckpt.latest() if update is None else int(update)
         if update not in ckpt.updates():
             raise CheckpointError(f"{run_dir} has no checkpoint of update {update} (it has {ckpt.updates()})")
-        env, env_params, policy, ppo, _ = build(config)
+        env, env_params, policy, ppo, _ = build(build_config)
         trainer = make_train(ppo, env, env_params, policy)
         init = trainer.init if config.num_seeds == 1 else jax.vmap(trainer.init)
         key = jax.random.PRNGKey(config.seed)

@@ -89,7 +89,7 @@ def _load_config(run_dir: str, update: int | None, seed_index: int, audio: str |
     ``audio`` when given). Raises ValueError on a bad ``audio`` or ``seed_index``."""
     from fsaavn_jax.runs import load_run
 
-    loaded = load_run(run_dir, update)
+    loaded = load_run(run_dir, update, audio="placeholder")  # only its policy and parameters are used
     config = loaded.config
     if audio is not None:
         if audio not in ("render", "table"):
