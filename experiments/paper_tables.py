@@ -38,6 +38,7 @@ import sys
 import time
 
 from fsaavn_jax import protocol as protocols
+from fsaavn_jax.claims import claims_md
 from fsaavn_jax.results import eval_files, is_complete, row_dir, write_tables
 
 
@@ -253,7 +254,7 @@ def main(argv=None) -> int:
             run_row(proto, r, results_dir, runs_dir, progress=not args.no_progress,
                     separate_seeds=args.separate_seeds, deadline=deadline)
         print(f"{len(rows)} rows in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    print(write_tables(proto, tables, results_dir))
+    print(write_tables(proto, tables, results_dir, claims_md(proto, tables, results_dir)))
     return 0
 
 

@@ -1,0 +1,88 @@
+"""The paper's claims judged on stored results: Welch's interval against scipy, verdicts on hand-made seeds."""
+
+import json
+import math
+
+import pytest
+from scipy import stats
+
+from fsaavn_jax import protocol as protocols
+from fsaavn_jax.claims import CLAIMS, Difference, claims_md, judge, verdict, welch_interval
+from fsaavn_jax.metrics import METRIC_NAMES
+from fsaavn_jax.protocol import Row
+
+
+def test_welch_interval_is_scipys_unequal_variance_interval():
+    a, b = [0.70, 0.76, 0.85], [0.40, 0.52, 0.47, 0.61]
+    d, low, high = welch_interval(a, b)
+    ci = stats.ttest_ind(a, b, equal_var=False).confidence_interval(0.95)
+    assert d == pytest.approx(sum(a) / 3 - sum(b) / 4)
+    assert (low, high) == (pytest.approx(ci.low), pytest.approx(ci.high))
+    assert welch_interval([0.5, 0.5], [0.2, 0.2]) == (pytest.approx(0.3), pytest.approx(0.3), pytest.approx(0.3))
+    d, low, high = welch_interval([0.8], [0.2, 0.3])
+    assert d == pytest.approx(0.55) and math.isnan(low) and math.isnan(high)
+    with pytest.raises(ValueError, match="at least one value"):
+        welch_interval([], [0.1])
+
+
+def _diff(low, high):
+    return Difference(Row("replica", "telephone", fusion="concat"), 3, 3, (low + high) / 2, low, high)
+
+
+def test_verdict_rules():
+    better, worse, noise = _diff(0.01, 0.2), _diff(-0.3, -0.05), _diff(-0.1, 0.1)
+    assert [better.outcome, worse.outcome, noise.outcome] == ["better", "worse", "within noise"]
+    assert _diff(math.nan, math.nan).outcome == "untested"
+    assert verdict([better, better], complete=True) == "reproduced"
+    assert verdict([better, noise], complete=True) == "within noise"
+    assert verdict([better, worse, noise], complete=True) == "not reproduced"
+    assert verdict([better, better], complete=False) == "open"
+    assert verdict([], complete=True) == "within noise"  # nothing to beat is not a reproduction
+
+
+def _store(results_dir, row, srts):
+    d = results_dir / row.key
+    d.mkdir(exist_ok=True)
+    for seed, v in enumerate(srts):
+        metrics = {m: {"mean": v if m == "SRT" else 0.1, "std": 0.0} for m in METRIC_NAMES}
+        (d / f"eval-s{seed}.json").write_text(json.dumps({"metrics": metrics, "trials": []}))
+
+
+def test_fsa_claim_on_stored_seeds(tmp_path):
+    p = protocols.get("cpu")
+    claim = next(c for c in CLAIMS if c.key == "fsa-best")
+    tel = [r for r in p.rows("table1") if r.split == "telephone"]
+    fsa = next(r for r in tel if r.agent == "fsaavn" and r.fusion == "fsa")
+    rivals = [r for r in tel if claim.rival(r)]
+    # the paper's five rivals; this project's other readings of Eq. 1 are not among them
+    assert sorted(r.agent if r.agent != "fsaavn" else r.fusion for r in rivals) == ["avwan", "cmhm", "concat",
+                                                                                     "em", "emul"]
+    _store(tmp_path, fsa, [0.80, 0.82, 0.84])
+    for r in rivals:
+        _store(tmp_path, r, [0.40, 0.45, 0.50])
+    srt = next(j for j in judge(p, claim, str(tmp_path)) if j.claimed.split == "telephone" and j.metric == "SRT")
+    assert srt.verdict == "reproduced" and not srt.missing and len(srt.diffs) == 5
+    assert srt.diffs[0].diff == pytest.approx(0.37)
+    splt = next(j for j in judge(p, claim, str(tmp_path)) if j.claimed.split == "telephone" and j.metric == "SPLT")
+    assert splt.verdict == "within noise"  # every seed 0.1: zero differences
+    # one rival better than FSA: not reproduced; one rival short of seeds: open, intervals still shown
+    _store(tmp_path, rivals[0], [0.90, 0.92, 0.95])
+    srt = next(j for j in judge(p, claim, str(tmp_path)) if j.claimed.split == "telephone" and j.metric == "SRT")
+    assert srt.verdict == "not reproduced" and srt.diffs[0].outcome == "worse"
+    (tmp_path / rivals[1].key / "eval-s2.json").unlink()
+    srt = next(j for j in judge(p, claim, str(tmp_path)) if j.claimed.split == "telephone" and j.metric == "SRT")
+    assert srt.verdict == "open" and srt.missing == (rivals[1],)
+    text = claims_md(p, ["table1"], str(tmp_path))
+    line = next(t for t in text.splitlines() if "Replica Telephone | SRT" in t)
+    assert "open: 1 row(s) short of 3 seeds" in line and "SoundSpaces (Concat) -0.103" in line and "worse" in line
+
+
+def test_depth_claim_compares_modalities_within_each_fusion(tmp_path):
+    p = protocols.get("cpu")
+    claim = next(c for c in CLAIMS if c.key == "depth-best")
+    judgements = [j for j in judge(p, claim, str(tmp_path)) if j.metric == "SRT"]
+    assert sorted(j.claimed.fusion for j in judgements) == ["concat", "fsa"]
+    for j in judgements:
+        assert j.verdict == "open" and j.diffs == ()  # nothing stored
+        assert {r.modality for r in j.missing} == {"depth", "rgb", "rgbd", "blind"}
+        assert {r.fusion for r in j.missing} == {j.claimed.fusion}
