@@ -227,7 +227,10 @@ _CPU = Protocol(
     splits={"table1": ("telephone", "unheard"), "table2": ("telephone",), "table3": ("telephone",),
             "controls": ("telephone",)},
     expected_steps_per_s=175.0,  # the probe's first minutes, machine to itself: 177-187 (docs/results.md, "The probe")
-    table_speedup=2.0,  # a whole update from float16 tables against the render: 2.01x (docs/benchmarks.md, session 6)
+    # Whole training runs on float16 tables, session 8 (docs/results.md): the Concat seed on a mostly idle
+    # machine 268 env-steps/s (1.53x the 175 above), the FSA seeds on a shared one 200-217. A single paired
+    # update measured 2.01x (docs/benchmarks.md, session 6), which made --hours start seeds too late.
+    table_speedup=1.5,
     expected_eval_steps_per_s=250.0,  # first row's evaluation, 16 slots, rendered audio: 262-307 (docs/results.md)
     # The Telephone columns of Tables 1-3 train on float16 tables (docs/results.md, "Audio tables"):
     # the controls, trained on the render, keep the FSAAVN row that measures what the tables change.
