@@ -22,6 +22,12 @@ as in the vmapped program), so a sitting that ends loses at most one seed's trai
 one trains only the seeds still missing; a partly stored row shows its seed count in the tables'
 n column. ``--hours H`` starts only what the protocol's measured rates say ends within H hours.
 
+One process per core: the cpu protocol's small operations use two cores less well than two
+processes use one each (``experiments/bench_cores.py``; docs/benchmarks.md), so on a 2-core
+machine run two of these side by side with ``--separate-seeds``, e.g. ``taskset -c 0 python
+experiments/paper_tables.py ...`` and ``taskset -c 1 ...`` with the same arguments. Each claims the
+seed it trains (``<runs>/<key>-s<seed>.claim``), so the two share the rows and no seed is trained twice.
+
 Results directories: ``docs/results/<protocol>`` (committed; a few kB per row) for paper and cpu,
 ``runs/results-smoke`` for smoke.
 """
@@ -29,8 +35,10 @@ Results directories: ``docs/results/<protocol>`` (committed; a few kB per row) f
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import dataclasses
+import fcntl
 import json
 import os
 import shutil
@@ -163,6 +171,57 @@ def _prepare_run(row, cfg: dict, runs_dir: str, name: str) -> str:
     return run_path
 
 
+def claim_part(runs_dir: str, name: str) -> str | None:
+    """Claim the run ``runs_dir/name`` for this process: the path of its claim file, or None when a
+    live process on this machine holds it. Several paper_tables processes (e.g. one pinned to each
+    core, ``taskset -c K``) can then work through the same rows with ``--separate-seeds``, each seed
+    trained once. A claim whose process has died is taken over (its run resumes from its checkpoint)."""
+    os.makedirs(runs_dir, exist_ok=True)
+    path = os.path.join(runs_dir, f"{name}.claim")
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                with open(path) as fh:
+                    pid = int(fh.read().strip() or 0)
+            except (OSError, ValueError):
+                pid = 0
+            if pid and _alive(pid):
+                return None
+            try:
+                os.unlink(path)  # its process is gone: take the run over
+            except FileNotFoundError:
+                pass
+            continue
+        with os.fdopen(fd, "w") as fh:
+            fh.write(str(os.getpid()))
+        return path
+    return None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+@contextlib.contextmanager
+def _row_lock(runs_dir: str, row):
+    """Hold an exclusive lock on the row while its shared files (metrics.csv, row.json) are rewritten."""
+    os.makedirs(runs_dir, exist_ok=True)
+    with open(os.path.join(runs_dir, f"{row.key}.lock"), "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separate_seeds: bool = False,
             deadline: float | None = None) -> None:
     """Train (unless random) and evaluate one row, then store its small results.
@@ -171,7 +230,8 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
     one run ``<key>-s<seed>`` per seed not yet stored, each evaluated and stored as soon as it is
     done. Seed k starts from the same key either way (``PRNGKey(k)``), so the row means the same;
     what changes is that a sitting that ends loses at most one seed's training. ``deadline``
-    (``time.perf_counter()`` value): no part expected to end after it is started."""
+    (``time.perf_counter()`` value): no part expected to end after it is started. A seed another
+    live process has claimed (``claim_part``), or stored meanwhile, is left to it."""
     out = row_dir(results_dir, row)
     cfg = proto.train_config(row)
     seeds = seeds_to_train(proto, row, results_dir, separate_seeds)
@@ -188,16 +248,26 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
             print(f"row {row.key}: expected to take {expected / 3600:.1f} h{what}, past --hours: not started",
                   file=sys.stderr)
             return
-        t0 = time.perf_counter()
-        run_path = _prepare_run(row, part_cfg, runs_dir, name)
-        t1 = time.perf_counter()
-        for i in seed_indices:
-            _evaluate(proto, row, run_path, i, trials, out, progress)
-        wall = {"train_s": round(t1 - t0, 1), "eval_s": round(time.perf_counter() - t1, 1)}
-        _merge_metrics(run_path, out)
-        if os.path.exists(os.path.join(run_path, "config.json")):
-            shutil.copy(os.path.join(run_path, "config.json"), os.path.join(out, "config.json"))
-        _write_row_json(proto, row, results_dir, cfg, {part: wall})
+        claim = claim_part(runs_dir, name)
+        if claim is None or (part != "all" and os.path.exists(os.path.join(out, f"eval-s{part}.json"))):
+            if claim is not None:
+                os.unlink(claim)
+            print(f"row {row.key}: {name} is another process's (claimed or stored), skipped", file=sys.stderr)
+            continue
+        try:
+            t0 = time.perf_counter()
+            run_path = _prepare_run(row, part_cfg, runs_dir, name)
+            t1 = time.perf_counter()
+            for i in seed_indices:
+                _evaluate(proto, row, run_path, i, trials, out, progress)
+            wall = {"train_s": round(t1 - t0, 1), "eval_s": round(time.perf_counter() - t1, 1)}
+            with _row_lock(runs_dir, row):
+                _merge_metrics(run_path, out)
+                if os.path.exists(os.path.join(run_path, "config.json")):
+                    shutil.copy(os.path.join(run_path, "config.json"), os.path.join(out, "config.json"))
+                _write_row_json(proto, row, results_dir, cfg, {part: wall})
+        finally:
+            os.unlink(claim)
         what = "" if part == "all" else f" seed {part}"
         print(f"row {row.key}{what}: trained in {wall['train_s']:.0f} s, evaluated in {wall['eval_s']:.0f} s -> {out}",
               file=sys.stderr)

@@ -6,6 +6,7 @@ import csv
 import json
 import math
 import os
+import subprocess
 
 import jax
 import jax.numpy as jnp
@@ -186,7 +187,19 @@ def test_smoke_protocol_trains_evaluates_tabulates_and_skips_what_is_done(tmp_pa
     assert paper_tables.main(argv + ["--separate-seeds", "--hours", "1e-9"]) == 0
     assert f"row {trained.key}: expected to take" in capsys.readouterr().err
     assert not os.path.exists(os.path.join(results, trained.key, "eval-s1.json"))
+    # A seed claimed by another live process (pid 1 here) is left to it; a dead process's claim is taken over.
+    claim = os.path.join(runs, f"{trained.key}-s1.claim")
+    with open(claim, "w") as fh:
+        fh.write("1")
     assert paper_tables.main(argv + ["--separate-seeds"]) == 0
+    assert f"{trained.key}-s1 is another process's" in capsys.readouterr().err
+    assert not os.path.exists(os.path.join(results, trained.key, "eval-s1.json")) and os.path.exists(claim)
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    with open(claim, "w") as fh:
+        fh.write(str(dead.pid))
+    assert paper_tables.main(argv + ["--separate-seeds"]) == 0
+    assert not os.path.exists(claim)  # taken over, trained, released
     assert os.path.isdir(os.path.join(runs, f"{trained.key}-s1", "checkpoints"))
     assert not os.path.exists(os.path.join(runs, f"{trained.key}-s0"))
     assert open(s0).read() == kept
