@@ -8,7 +8,8 @@ A trained run (its own fusion, which must be an attention fusion: fsa, fsa2, fsa
 restores the checkpoint (``runs.load_run``; newest unless ``--update``), plays ``--num-envs``
 environments for ``--num-steps`` steps with the policy (``analysis.impact.rollout``, sampled
 actions unless ``--greedy``) in the run's own environment on ``--scene-split`` (default the
-training scenes; the sounds follow the run's sound split, as in ``fsaavn_jax.evaluate``), runs
+training scenes; the sounds follow the run's sound split, and the audio is the per-step render
+whatever the run trained on, as in ``fsaavn_jax.evaluate``), runs
 the encoders on every observation and measures the fusion's attention on those features
 (``analysis.attention``: entropy / log N, row max/min ratio, |A X - mean(X)|). A sweep directory
 is refused (pass one of its variant directories).
@@ -35,6 +36,7 @@ every statistic's mean/min/median/max and the setup.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -148,15 +150,15 @@ def main(argv=None):
     t0 = time.time()
     rows = []
     if args.run is not None:
-        run = runs.load_run(args.run, args.update)
+        # Restored without its training audio and played on the exact render, as fsaavn_jax.evaluate
+        # does: a run trained on the 7.2 GB audio tables then loads (or builds) no table.
+        run = runs.load_run(args.run, args.update, audio="placeholder")
         policy, params = run.policy, run.params(args.seed_index)
         fusion = policy.config.fusion
         if fusion not in ATTENTION_FUSIONS:
             sys.exit(f"{args.run} uses fusion {fusion!r}, which has no attention; the attention fusions are "
                      f"{', '.join(ATTENTION_FUSIONS)}")
-        env, env_params = run.env, run.env_params
-        if args.scene_split != "train":
-            env, env_params, _ = runs.build_env(run.config, args.scene_split)
+        env, env_params, _ = runs.build_env(dataclasses.replace(run.config, audio="render"), args.scene_split)
         obs = None if args.features != "rollout" else collect(policy, params, env, env_params, args)
         setup = dict(run=os.path.abspath(args.run), update=run.update, seed=run.seeds[args.seed_index],
                      scene_split=args.scene_split, config=dict(vars(run.config)))

@@ -19,7 +19,9 @@ when the interval lies above 0, ``worse`` below 0, ``within noise`` when it hold
 * **within noise** when it is worse than none and not better than all,
 
 and **open** while any of its rows has fewer seeds than the protocol's: its intervals are shown
-(from 2 seeds on) but no verdict is drawn. Every metric here is higher-is-better.
+(from 2 seeds on) but no verdict is drawn. One exception: a rival better than the claimed row, both
+with the protocol's seeds, settles the claim as not reproduced whatever the other rows show (no
+other row can make the claimed one best). Every metric here is higher-is-better.
 """
 
 from __future__ import annotations
@@ -84,6 +86,7 @@ class Difference:
     diff: float
     low: float  # nan when either row has fewer than 2 seeds
     high: float
+    complete: bool = False  # both rows have the protocol's seeds
 
     @property
     def outcome(self) -> str:
@@ -119,7 +122,10 @@ def welch_interval(a: Sequence[float], b: Sequence[float], level: float = LEVEL)
 
 
 def verdict(diffs: Sequence[Difference], complete: bool) -> str:
-    """The claim's verdict from its differences against every rival (see the module docstring)."""
+    """The claim's verdict from its differences against every rival (see the module docstring);
+    ``complete``: every row of the comparison has the protocol's seeds."""
+    if any(d.outcome == "worse" and d.complete for d in diffs):
+        return "not reproduced"
     if not complete:
         return "open"
     outcomes = [d.outcome for d in diffs]
@@ -156,7 +162,8 @@ def judge(protocol: Protocol, claim: Claim, results_dir: str, metrics: Sequence[
             for r in rivals:
                 theirs = values[r.key].get(m, [])
                 if mine and theirs:
-                    diffs.append(Difference(r, len(mine), len(theirs), *welch_interval(mine, theirs)))
+                    full = min(len(mine), len(theirs)) >= protocol.seeds
+                    diffs.append(Difference(r, len(mine), len(theirs), *welch_interval(mine, theirs), complete=full))
             out.append(Judgement(claim, claimed, m, tuple(diffs), verdict(diffs, not missing), missing))
     return out
 

@@ -25,8 +25,8 @@ def test_welch_interval_is_scipys_unequal_variance_interval():
         welch_interval([], [0.1])
 
 
-def _diff(low, high):
-    return Difference(Row("replica", "telephone", fusion="concat"), 3, 3, (low + high) / 2, low, high)
+def _diff(low, high, complete=True):
+    return Difference(Row("replica", "telephone", fusion="concat"), 3, 3, (low + high) / 2, low, high, complete)
 
 
 def test_verdict_rules():
@@ -37,6 +37,9 @@ def test_verdict_rules():
     assert verdict([better, noise], complete=True) == "within noise"
     assert verdict([better, worse, noise], complete=True) == "not reproduced"
     assert verdict([better, better], complete=False) == "open"
+    # a complete comparison the claimed row loses settles it; one short of seeds does not
+    assert verdict([worse, better], complete=False) == "not reproduced"
+    assert verdict([_diff(-0.3, -0.05, complete=False), better], complete=False) == "open"
     assert verdict([], complete=True) == "within noise"  # nothing to beat is not a reproduction
 
 
@@ -71,10 +74,15 @@ def test_fsa_claim_on_stored_seeds(tmp_path):
     assert srt.verdict == "not reproduced" and srt.diffs[0].outcome == "worse"
     (tmp_path / rivals[1].key / "eval-s2.json").unlink()
     srt = next(j for j in judge(p, claim, str(tmp_path)) if j.claimed.split == "telephone" and j.metric == "SRT")
-    assert srt.verdict == "open" and srt.missing == (rivals[1],)
+    assert srt.verdict == "not reproduced" and srt.missing == (rivals[1],)  # Concat, complete, settles it
     text = claims_md(p, ["table1"], str(tmp_path))
     line = next(t for t in text.splitlines() if "Replica Telephone | SRT" in t)
-    assert "open: 1 row(s) short of 3 seeds" in line and "SoundSpaces (Concat) -0.103" in line and "worse" in line
+    assert "| not reproduced |" in line and "SoundSpaces (Concat) -0.103" in line and "worse" in line
+    _store(tmp_path, rivals[0], [0.40, 0.45, 0.50])  # Concat behind again: the one short rival keeps it open
+    srt = next(j for j in judge(p, claim, str(tmp_path)) if j.claimed.split == "telephone" and j.metric == "SRT")
+    assert srt.verdict == "open"
+    line = next(t for t in claims_md(p, ["table1"], str(tmp_path)).splitlines() if "Replica Telephone | SRT" in t)
+    assert "open: 1 row(s) short of 3 seeds" in line
 
 
 def test_depth_claim_compares_modalities_within_each_fusion(tmp_path):
