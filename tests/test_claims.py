@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 
 import pytest
 from scipy import stats
@@ -94,3 +95,29 @@ def test_depth_claim_compares_modalities_within_each_fusion(tmp_path):
         assert j.verdict == "open" and j.diffs == ()  # nothing stored
         assert {r.modality for r in j.missing} == {"depth", "rgb", "rgbd", "blind"}
         assert {r.fusion for r in j.missing} == {j.claimed.fusion}
+
+
+def test_plot_table_draws_the_stored_rows_and_refuses_an_empty_column(tmp_path):
+    import importlib.util
+
+    import numpy as np
+    from PIL import Image
+
+    spec = importlib.util.spec_from_file_location(
+        "plot_table", os.path.join(os.path.dirname(__file__), "..", "experiments", "plot_table.py"))
+    plot_table = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(plot_table)
+    p = protocols.get("cpu")
+    tel = [r for r in p.rows("table1") if r.split == "telephone"]
+    _store(tmp_path, tel[0], [0.70, 0.76, 0.80])
+    _store(tmp_path, tel[1], [0.85])
+    out = tmp_path / "t1.png"
+    argv = ["--protocol", "cpu", "--table", "table1", "--results", str(tmp_path), "--out", str(out)]
+    assert plot_table.main(argv) == 0
+    img = np.asarray(Image.open(out).convert("RGB")).astype(int)
+    assert img.shape[1] > 800 and img.shape[0] > 200
+    # the claimed row's bars are drawn in matplotlib's C1 orange (alpha 0.6 over white)
+    orange = np.array([255, 178, 110])
+    assert np.any(np.all(np.abs(img - orange) < 12, axis=-1))
+    with pytest.raises(SystemExit, match="no row of table1"):
+        plot_table.main(argv[:-4] + ["--split", "unheard", "--results", str(tmp_path), "--out", str(out)])
