@@ -18,7 +18,7 @@ import os
 import sys
 
 from fsaavn_jax import protocol as protocols
-from fsaavn_jax.results import column_label, mean_ci, row_values
+from fsaavn_jax.results import column_label, mean_ci, row_values, seed_count
 
 
 def main(argv=None) -> int:
@@ -65,7 +65,7 @@ def main(argv=None) -> int:
         ax.grid(axis="x", alpha=0.3)
     axes[0][0].set_yticks(range(len(stored)), labels)
     axes[0][0].invert_yaxis()
-    n = sorted({len(next(iter(v.values()))) for _, v in stored})
+    n = sorted({seed_count(v) for _, v in stored})
     fig.suptitle(f"{protocols.TABLE_TITLES[args.table]}, {column_label(args.env, args.split)} "
                  f"({proto.name} protocol, test scenes; bars: seed mean, whiskers: 95 % CI, dots: seeds; "
                  f"n = {'/'.join(map(str, n))})", fontsize=9)

@@ -34,7 +34,7 @@ import numpy as np
 from scipy import stats
 
 from fsaavn_jax.protocol import Protocol, Row
-from fsaavn_jax.results import LEVEL, column_label, row_values
+from fsaavn_jax.results import LEVEL, column_label, row_values, seed_count
 
 METRICS = ("SPLT", "SSPLT", "SRT")
 PAPER_TABLE1_FUSIONS = ("concat", "emul", "em")
@@ -128,9 +128,7 @@ def verdict(diffs: Sequence[Difference], complete: bool) -> str:
         return "not reproduced"
     if not complete:
         return "open"
-    outcomes = [d.outcome for d in diffs]
-    if "worse" in outcomes:
-        return "not reproduced"
+    outcomes = [d.outcome for d in diffs]  # complete: every difference is, so none is worse
     if outcomes and all(o == "better" for o in outcomes):
         return "reproduced"
     return "within noise"
@@ -155,7 +153,7 @@ def judge(protocol: Protocol, claim: Claim, results_dir: str, metrics: Sequence[
     for claimed in (r for r in rows if claim.claimed(r)):
         rivals = [r for r in rows if claim.rival(r) and claim.group(r) == claim.group(claimed)]
         values = {r.key: row_values(results_dir, r) for r in [claimed, *rivals]}
-        missing = tuple(r for r in [claimed, *rivals] if _n(values[r.key]) < protocol.seeds)
+        missing = tuple(r for r in [claimed, *rivals] if seed_count(values[r.key]) < protocol.seeds)
         for m in metrics:
             mine = values[claimed.key].get(m, [])
             diffs = []
@@ -166,10 +164,6 @@ def judge(protocol: Protocol, claim: Claim, results_dir: str, metrics: Sequence[
                     diffs.append(Difference(r, len(mine), len(theirs), *welch_interval(mine, theirs), complete=full))
             out.append(Judgement(claim, claimed, m, tuple(diffs), verdict(diffs, not missing), missing))
     return out
-
-
-def _n(values: dict[str, list[float]]) -> int:
-    return len(next(iter(values.values()))) if values else 0
 
 
 def _fmt_diff(claim: Claim, d: Difference) -> str:

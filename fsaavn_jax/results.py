@@ -92,6 +92,11 @@ def row_values(results_dir: str, row: Row) -> dict[str, list[float]]:
     return {m: [r["metrics"][m]["mean"] for r in reports] for m in ALL_METRICS if all(m in r["metrics"] for r in reports)}
 
 
+def seed_count(values: dict[str, list[float]]) -> int:
+    """How many seeds (trials for the random policy) a ``row_values`` result holds; 0 for none."""
+    return len(next(iter(values.values()))) if values else 0
+
+
 def fmt_cell(values: Sequence[float], decimals: int = 3) -> str:
     """``mean ± h`` (``h`` the 95 % half-width), ``mean`` alone for one value, ``–`` for none."""
     if len(values) == 0:
@@ -128,7 +133,7 @@ def table_md(protocol: Protocol, table: str, results_dir: str, metrics: Sequence
         for e, s in cols:
             r = by.get((label, e, s))
             vals = row_values(results_dir, r) if r is not None else {}
-            ns.append(len(next(iter(vals.values()))) if vals else 0)
+            ns.append(seed_count(vals))
             cells += [fmt_cell(vals.get(m, []), _DECIMALS.get(m, 3)) for m in metrics]
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {'/'.join(map(str, ns))} |")
     return "\n".join(lines)
