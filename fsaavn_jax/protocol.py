@@ -111,6 +111,8 @@ class Protocol:
       name: paper, cpu or smoke.
       train: TrainConfig fields shared by every row (``num_envs``/``num_updates`` may be per family).
       per_env: family -> TrainConfig fields of that family (Table 4's 5 / 10 envs, 40k / 60k updates).
+      per_agent: waypoint agent -> TrainConfig fields of its rows, applied after ``per_env``: the
+        waypoint baselines' own schedules (``waypoint_schedule``).
       seeds: seeds per row, trained vmapped in one program.
       episodes, trials: the fixed test episode set of each seed's evaluation.
       envs: scene families covered.
@@ -133,6 +135,7 @@ class Protocol:
     envs: tuple[str, ...]
     splits: dict[str, tuple[str, ...]]
     per_env: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+    per_agent: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
     expected_steps_per_s: float = 150.0
     table_speedup: float = 1.0  # how much faster a ``table_audio`` row trains (measured where set)
     expected_eval_steps_per_s: float = 300.0
@@ -165,14 +168,16 @@ class Protocol:
 
     def train_config(self, row: Row) -> dict[str, Any]:
         """Every TrainConfig field this protocol and row set, for ``fsaavn_jax.train``."""
-        return {**self.train, **self.per_env.get(row.env, {}), **row.train_flags(), "num_seeds": self.seeds}
+        return {**self.train, **self.per_env.get(row.env, {}), **self.per_agent.get(row.agent, {}),
+                **row.train_flags(), "num_seeds": self.seeds}
 
     def steps_per_s(self, row: Row) -> float:
         """The training rate ``--dry-run`` expects for ``row``."""
         return self.expected_steps_per_s * (self.table_speedup if row.audio == "table" else 1.0)
 
     def env_steps(self, row: Row) -> int:
-        """Env steps one seed of ``row`` trains for (0 for the random policy)."""
+        """Env steps one seed of ``row`` trains for (0 for the random policy); a waypoint agent's
+        are its decisions (each one up to 10 low-level steps)."""
         if row.random:
             return 0
         cfg = self.train_config(row)
@@ -199,6 +204,20 @@ def unique_rows(protocol: Protocol, tables) -> list[Row]:
     return list(seen.values())
 
 
+# The waypoint baselines train for a quarter of the step agents' PPO updates, as their reference
+# configs do: facebookresearch/sound-spaces ss_baselines/av_wan/config/audionav/{replica,mp3d}/train_*.yaml
+# have NUM_UPDATES 10000 of NUM_PROCESSES 5 x num_steps 150 decisions on both families, where
+# av_nav's train_telephone/*.yaml have 40000 (CMHM's config keeps AV-WaN's 10000, docs/baselines.md).
+# One decision walks up to 10 low-level steps, so the quarter still sees about as many low-level
+# steps as a step agent's budget.
+WAYPOINT_UPDATE_FRACTION = 4
+
+
+def waypoint_schedule(**fields) -> dict[str, dict[str, Any]]:
+    """``Protocol.per_agent`` giving every waypoint baseline of Table 1 the same ``fields``."""
+    return {a: dict(fields) for a in TABLE1_AGENTS}
+
+
 # Table 4 of the paper (appendix B): 150-step rollouts, 4 epochs, 1 minibatch, lr 2.5e-4, clip 0.1,
 # 512-wide GRU, 128 px, 500-step episodes; 5 envs / 40k updates on Replica, 10 / 60k on MP3D.
 _PAPER = Protocol(
@@ -207,6 +226,7 @@ _PAPER = Protocol(
                update_epochs=4, num_minibatches=1, max_episode_steps=500, updates_per_chunk=10,
                checkpoint_every=500),
     per_env={"replica": dict(num_envs=5, num_updates=40_000), "mp3d": dict(num_envs=10, num_updates=60_000)},
+    per_agent=waypoint_schedule(num_envs=5, num_updates=40_000 // WAYPOINT_UPDATE_FRACTION),
     seeds=5, episodes=1000, trials=5, envs=("replica", "mp3d"),
     splits={t: ("telephone", "heard", "unheard") for t in TABLES},
     expected_steps_per_s=100.0,  # 128 px on this 2-core CPU (docs/benchmarks.md: 63-131); a GPU is far faster
@@ -223,6 +243,7 @@ _CPU = Protocol(
     train=dict(preset="paper", scenes="procedural", num_envs=16, num_steps=150, image_size=64, hidden_size=512,
                lr=2.5e-4, update_epochs=4, num_minibatches=4, max_episode_steps=500,
                total_steps=CPU_STEPS_PER_SEED, updates_per_chunk=2, checkpoint_every=10, table_dtype="float16"),
+    per_agent=waypoint_schedule(total_steps=CPU_STEPS_PER_SEED // WAYPOINT_UPDATE_FRACTION),
     seeds=3, episodes=200, trials=1, envs=("replica",),
     splits={"table1": ("telephone", "unheard"), "table2": ("telephone",), "table3": ("telephone",),
             "controls": ("telephone",)},

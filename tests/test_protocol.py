@@ -54,6 +54,15 @@ def test_paper_protocol_is_table_4():
     assert len(p.rows("table1")) == 2 * 3 * 10 and len(p.rows("table2")) == 2 * 3 * 8
     assert [r.agent for r in p.rows("table1")[:6]] == ["fsaavn"] * 4 + ["avwan", "cmhm"]
     assert {r.fusion for r in p.rows("table1")} == {"fsa", "concat", "emul", "em", "fsa2", "fsa-cat", "fsa4", "fsa8"}
+    # The waypoint baselines keep their reference schedule on both families: 5 envs x 10k updates of
+    # 150 decisions (sound-spaces av_wan configs), a quarter of the step agents' updates.
+    for env in ("replica", "mp3d"):
+        w = p.train_config(Row(env, "telephone", agent="avwan"))
+        assert (w["num_envs"], w["num_updates"], w["num_steps"]) == (5, 10_000, 150)
+        assert p.train_config(Row(env, "telephone", agent="cmhm"))["num_updates"] == 10_000
+    cpu = protocols.get("cpu")
+    assert cpu.env_steps(Row("replica", "telephone", agent="avwan")) == protocols.CPU_STEPS_PER_SEED // 4
+    assert cpu.env_steps(Row("replica", "telephone")) == protocols.CPU_STEPS_PER_SEED
 
 
 @pytest.mark.parametrize("name", sorted(protocols.PROTOCOLS))
