@@ -15,6 +15,7 @@ Each part runs vmapped over ``--envs`` envs from states reached by random decisi
 
     python experiments/bench_waypoint.py                      # AV-WaN, cpu protocol's scenes, rendered audio
     python experiments/bench_waypoint.py --agent cmhm --audio table
+    python experiments/bench_waypoint.py --audio table --gm-pool 2 --parts macro_step --ppo   # the cpu protocol's
 """
 
 from __future__ import annotations
@@ -55,6 +56,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--agent", default="avwan", choices=["avwan", "cmhm"], help="waypoint agent")
     ap.add_argument("--audio", default="render", choices=["render", "table"], help="training audio source")
+    ap.add_argument("--gm-pool", type=int, default=1, help="the policy's geometric map pooled p x p (the cpu protocol's 2)")
     ap.add_argument("--envs", type=int, default=16, help="vmapped envs (the cpu protocol's 16)")
     ap.add_argument("--image-size", type=int, default=64, help="side of the depth view (the cpu protocol's 64)")
     ap.add_argument("--calls", type=int, default=10, help="scanned calls per timed call")
@@ -67,11 +69,12 @@ def main(argv=None):
     config = resolve(parse_args(["--preset", "paper", "--scenes", "procedural", "--env", "replica",
                                  "--num-steps", "150", "--num-minibatches", "4", "--hidden-size", "512",
                                  "--agent", args.agent, "--audio", args.audio, "--image-size",
-                                 str(args.image_size), "--table-dtype", "float16", "--num-envs", str(args.envs)]))
+                                 str(args.image_size), "--table-dtype", "float16", "--num-envs", str(args.envs),
+                                 "--gm-pool", str(args.gm_pool)]))
     env, params, where = build_env(config)
     wenv = env.waypoint
     n = args.envs
-    print(json.dumps({"agent": args.agent, "audio": args.audio, "envs": n, "where": where,
+    print(json.dumps({"agent": args.agent, "audio": args.audio, "envs": n, "gm_pool": args.gm_pool, "where": where,
                       "machine": platform.processor() or platform.machine(), "jax": jax.__version__}))
 
     keys = jax.random.split(jax.random.PRNGKey(0), n)

@@ -44,12 +44,16 @@ DISTANCE_REWARD_SCALE = {"fsaavn": 1.0, "avwan": 0.25, "cmhm": 0.25}
 LINEAR_DECAY = {"fsaavn": False, "avwan": True, "cmhm": True}
 
 
-def map_config(agent: str, env_name: str) -> MapConfig:
-    """The maps of a waypoint agent: AV-WaN's per dataset, Dav-Nav's (200 cells, 3 x 3 actions) for CMHM."""
+GM_POOLS = (1, 2)  # 2: the cpu protocol's 0.2 m map cells (docs/baselines.md)
+
+
+def map_config(agent: str, env_name: str, gm_pool: int = 1) -> MapConfig:
+    """The maps of a waypoint agent: AV-WaN's per dataset, Dav-Nav's (200 cells, 3 x 3 actions) for
+    CMHM; the policy sees the geometric map pooled ``gm_pool`` x ``gm_pool`` (``MapConfig.gm_pool``)."""
     if agent == "avwan":
-        return MapConfig.replica() if env_name == "replica" else MapConfig.mp3d()
+        return (MapConfig.replica if env_name == "replica" else MapConfig.mp3d)(gm_pool=gm_pool)
     if agent == "cmhm":
-        return MapConfig(gm_size=200, action_map_size=3)
+        return MapConfig(gm_size=200, action_map_size=3, gm_pool=gm_pool)
     raise ValueError(f"{agent!r} is not a waypoint agent ({WAYPOINT_AGENTS})")
 
 
@@ -158,11 +162,11 @@ class WaypointAgentEnv:
         return obs, _as_agent_state(state), reward, done, info
 
 
-def wrap_env(agent: str, env_name: str, env: AVNavEnv, env_params):
+def wrap_env(agent: str, env_name: str, env: AVNavEnv, env_params, gm_pool: int = 1):
     """(env, env_params) that ``agent`` trains on: the step-level env, or its waypoint wrapper."""
     if agent == "fsaavn":
         return env, env_params
-    wenv = WaypointAgentEnv(env, WaypointConfig(maps=map_config(agent, env_name)))
+    wenv = WaypointAgentEnv(env, WaypointConfig(maps=map_config(agent, env_name, gm_pool)))
     return wenv, wenv.params_for(env_params)
 
 
@@ -180,13 +184,13 @@ def make_network(agent: str, env, hidden_size: int, **actor_critic):
     if agent == "avwan":
         from fsaavn_jax.models.avwan import AVWaNConfig, AVWaNPolicy
 
-        return AVWaNPolicy(AVWaNConfig(audio_shape=audio_shape, gm_size=maps.gm_size, am_size=maps.am_size,
+        return AVWaNPolicy(AVWaNConfig(audio_shape=audio_shape, gm_size=maps.gm_obs_size, am_size=maps.am_size,
                                        action_map_size=maps.action_map_size, hidden_size=hidden_size))
     if agent == "cmhm":
         from fsaavn_jax.models.cmhm import CMHMConfig, CMHMPolicy
 
         return CMHMPolicy(CMHMConfig(audio_shape=audio_shape, visual_shape=env.bank.image_shape,
-                                     modality=env.config.modality, gm_size=maps.gm_size,
+                                     modality=env.config.modality, gm_size=maps.gm_obs_size,
                                      action_map_size=maps.action_map_size, hidden_size=hidden_size))
     raise ValueError(f"agent must be one of {AGENTS}, got {agent!r}")
 
@@ -195,7 +199,8 @@ def problems(config) -> list[tuple[str, str]]:
     """[(field, what is wrong)] of a ``TrainConfig``'s agent against its other fields (``config_check``)."""
     agent = getattr(config, "agent", "fsaavn")
     if agent not in WAYPOINT_AGENTS:
-        return []
+        return [] if getattr(config, "gm_pool", 1) == 1 else [
+            ("gm_pool", f"pools a waypoint agent's geometric map; {agent} has none, got {config.gm_pool}")]
     out = []
     name = METHOD_NAMES[agent]
     if config.fusion != "fsa" or config.encoder != "cnn":
@@ -206,6 +211,10 @@ def problems(config) -> list[tuple[str, str]]:
     if config.encoder_chunk:
         out.append(("encoder_chunk", f"is for FSAAVN's encoders; the {agent} agent trains without it, "
                                      f"got {config.encoder_chunk}"))
+    gm_pool = getattr(config, "gm_pool", 1)
+    if gm_pool not in GM_POOLS:
+        out.append(("gm_pool", f"must be one of {GM_POOLS} (the maps' CNNs are defined for 200/400 cells and "
+                               f"the 200 map pooled 2 x 2), got {gm_pool}"))
     if agent == "cmhm" and config.modality == "blind":
         out.append(("modality", "cmhm's visual branch needs depth, rgb or rgbd, got blind"))
     return out

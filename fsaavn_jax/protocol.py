@@ -243,7 +243,9 @@ _CPU = Protocol(
     train=dict(preset="paper", scenes="procedural", num_envs=16, num_steps=150, image_size=64, hidden_size=512,
                lr=2.5e-4, update_epochs=4, num_minibatches=4, max_episode_steps=500,
                total_steps=CPU_STEPS_PER_SEED, updates_per_chunk=2, checkpoint_every=10, table_dtype="float16"),
-    per_agent=waypoint_schedule(total_steps=CPU_STEPS_PER_SEED // WAYPOINT_UPDATE_FRACTION),
+    # The waypoint agents' maps at 0.2 m (gm_pool 2), as the 64 px views: their 200 x 200 map CNN is
+    # 20x the step agents' per-sample work (docs/baselines.md has the measured cost).
+    per_agent=waypoint_schedule(total_steps=CPU_STEPS_PER_SEED // WAYPOINT_UPDATE_FRACTION, gm_pool=2),
     seeds=3, episodes=200, trials=1, envs=("replica",),
     splits={"table1": ("telephone", "unheard"), "table2": ("telephone",), "table3": ("telephone",),
             "controls": ("telephone",)},

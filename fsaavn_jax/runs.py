@@ -89,6 +89,9 @@ class TrainConfig:
                         "and --encoder), avwan (AV-WaN: maps, waypoint actions, 0.25 distance reward) or cmhm (CMHM: "
                         "audio autoencoder, waypoint actions, 0.25 distance reward); docs/baselines.md",
                         choices=AGENTS)
+    gm_pool: int = _field(1, "a waypoint agent's geometric map as its policy sees it: the 0.1 m cells (1, AV-WaN's) "
+                          "or their 2 x 2 means (2: 0.2 m cells over the same 20 m, 100 x 100 on Replica, the cpu "
+                          "protocol's reduction; docs/baselines.md); the planner keeps the 0.1 m map")
     env: str = _field("replica", "scene family: replica (0.5 m grid, 44.1 kHz) or mp3d (1 m grid, 16 kHz)",
                       choices=ENVS)
     scenes: str = _field("auto", "scene source: auto (SoundSpaces data when --data-dir or $SOUNDSPACES_DATA holds "
@@ -222,7 +225,7 @@ def build_env(config: TrainConfig, scene_split: str = "train", sound_subset: str
     env_params = env.default_params.replace(max_steps=config.max_episode_steps, p_move=config.p_move,
                                             distance_reward_scale=config.distance_reward_scale, audio=data.audio,
                                             episodes=data.episodes)
-    env, env_params = agents.wrap_env(config.agent, config.env, env, env_params)  # a waypoint agent's wrapper
+    env, env_params = agents.wrap_env(config.agent, config.env, env, env_params, config.gm_pool)  # a waypoint agent's
     return (env, env_params, where, list(data.scenes)) if with_scenes else (env, env_params, where)
 
 

@@ -53,6 +53,7 @@ AUDIO_SMALL = dict(k=(5, 3, 3), layers=((5, 2), (3, 2), (3, 1)))  # a side < 30 
 @pytest.mark.parametrize("audio,gm,gm_layers", [
     ((65, 69), 200, ((8, 4), (4, 2), (3, 1))),
     ((65, 26), 400, ((8, 5), (4, 4), (3, 2))),
+    ((65, 69), 100, ((8, 4), (4, 2), (3, 1))),  # the cpu protocol's map pooled 2 x 2: the 200 map's layers
 ])
 def test_avwan_parameter_counts_match_the_reference_layers(audio, gm, gm_layers):
     p = shapes(AVWaNPolicy(AVWaNConfig(audio_shape=audio + (2,), gm_size=gm, hidden_size=H)))
@@ -67,7 +68,7 @@ def test_avwan_parameter_counts_match_the_reference_layers(audio, gm, gm_layers)
     }
     assert {k: count_params(v) for k, v in p.items()} == expected
     # the spatial sizes the docstring states, as a cross-check of the hand arithmetic
-    assert side(gm, gm_layers) == {200: 21, 400: 9}[gm]
+    assert side(gm, gm_layers) == {200: 21, 400: 9, 100: 9}[gm]
 
 
 @pytest.mark.parametrize("audio", [(65, 69), (65, 26)])
@@ -91,6 +92,24 @@ def test_cmhm_parameter_counts_match_the_reference_layers(audio):
         "critic": linear(H, 1),
     }
     assert {k: count_params(v) for k, v in p.items()} == expected
+
+
+def test_cmhm_on_the_pooled_map_pools_its_mask_the_same_way():
+    # The cpu protocol's 100-cell map (MapConfig.gm_pool 2): the audio-visual CNN is the 200 map's
+    # layers on 100 cells, and the 200 x 200 upsampled mask is averaged over the same 2 x 2 blocks.
+    pol = CMHMPolicy(CMHMConfig(gm_size=100, visual_shape=(64, 64), hidden_size=SMALL))
+    assert pol.config.mask_pool == 2 and CMHMConfig().mask_pool == 1
+    p = shapes(pol)
+    assert count_params(p["audio_visual_encoder"]) == cnn_32_64_32(4, (8, 4, 3), (100, 100), ((8, 4), (4, 2), (3, 1)),
+                                                                   SMALL)
+    v = pol.init_variables(jax.random.key(2), 1)
+    obs = random_obs(pol, jax.random.key(4), 1, 2)
+    assert obs["gm"].shape == (1, 2, 100, 100, 2)
+    _, mask = pol.apply(v, obs["spectrogram"][0], method=lambda m, x: m.audio_autoencoder(x))
+    pooled = np.asarray(mask).reshape(2, 100, 2, 100, 2, 2).mean(axis=(2, 4))  # by hand, not mean_pool
+    av = pol.apply(v, jnp.concatenate([obs["gm"][0], pooled], -1), method=lambda m, x: m.audio_visual_encoder(x))
+    np.testing.assert_allclose(pol.apply(v, obs, method=CMHMPolicy.embed)[0, :, SMALL:2 * SMALL], av,
+                               rtol=1e-5, atol=1e-6)
 
 
 # ---- small networks for the behaviour tests ---------------------------------------------------------

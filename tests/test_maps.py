@@ -128,6 +128,11 @@ def test_accumulated_maps_and_crops_match_the_twin(replica, geometry):
     np.testing.assert_allclose(maps.acoustic, twin.acoustic, rtol=1e-6)
     obs = twin.observation(tuple(cells[poses[-1][0]]), poses[-1][1])
     np.testing.assert_array_equal(gm, obs["gm"])
+    # The cpu protocol's pooled view (MapConfig.gm_pool 2): 2 x 2 block means of that crop.
+    c, h = geometry.node_cell[0, nodes[-1]], heads[-1]
+    pooled = np.asarray(M.egocentric_geometric_map(maps, c, h, geometry.stride, CFG.gm_size, 2))
+    np.testing.assert_allclose(pooled, TwinMaps.pool(obs["gm"], 2), rtol=1e-6)
+    assert pooled.shape == (CFG.gm_size // 2,) * 2 + (2,) and set(np.unique(pooled)) <= {0, 0.25, 0.5, 0.75, 1}
     np.testing.assert_allclose(am, obs["am"], rtol=1e-6)
     np.testing.assert_array_equal(act, obs["action_map"])
     assert maps.obstacle.sum() > 50 and maps.explored.sum() > maps.obstacle.sum()

@@ -66,6 +66,9 @@ class MapConfig:
       egomap_size: side of the ego map in cells (31, ``EGOMAP_SENSOR.MAP_SIZE``).
       height_thresh: (low, high) metres: obstacle heights lie strictly between, explored below high.
       gm_size: side of the egocentric geometric-map crop (200 Replica, 400 Matterport3D).
+      gm_pool: the policy sees that crop mean-pooled ``gm_pool`` x ``gm_pool`` (1: AV-WaN's 0.1 m
+        cells; 2: the cpu protocol's 0.2 m cells over the same 20 m, as its 64 px views stand for
+        the paper's 128, docs/baselines.md). The maps and the planner keep the 0.1 m cells.
       am_size: side of the egocentric acoustic-map crop (20).
       action_map_size: side of the action map in grid cells (9).
       am_encoding: "average_intensity" (AV-WaN's default) or "intensity" (overwrite).
@@ -76,6 +79,7 @@ class MapConfig:
     egomap_size: int = 31
     height_thresh: tuple = (0.5, 2.0)
     gm_size: int = 200
+    gm_pool: int = 1
     am_size: int = 20
     action_map_size: int = 9
     am_encoding: str = "average_intensity"
@@ -88,6 +92,13 @@ class MapConfig:
             raise ValueError(f"am_encoding must be one of {AM_ENCODINGS}, got {self.am_encoding!r}")
         if self.action_map_size % 2 != 1:
             raise ValueError(f"action_map_size must be odd (its centre is the agent), got {self.action_map_size}")
+        if self.gm_pool < 1 or self.gm_size % self.gm_pool:
+            raise ValueError(f"gm_pool must be a positive divisor of gm_size {self.gm_size}, got {self.gm_pool}")
+
+    @property
+    def gm_obs_size(self) -> int:
+        """Side of the ``gm`` observation: the crop's ``gm_size`` over ``gm_pool``."""
+        return self.gm_size // self.gm_pool
 
     @classmethod
     def replica(cls, **kw) -> "MapConfig":
@@ -325,10 +336,20 @@ def egocentric_crop(grid: jnp.ndarray, center: jnp.ndarray, heading: jnp.ndarray
     return jnp.where(mask, vals, 0).astype(jnp.float32)
 
 
-def egocentric_geometric_map(maps: MapState, agent_cell, heading, stride: int, size: int) -> jnp.ndarray:
-    """f32[G,G,2] (obstacle, explored) crop, the agent at (G/2, G/2) facing up."""
+def egocentric_geometric_map(maps: MapState, agent_cell, heading, stride: int, size: int,
+                             pool: int = 1) -> jnp.ndarray:
+    """f32[G/p,G/p,2] (obstacle, explored) crop of side G = ``size``, the agent at (G/2, G/2)
+    facing up, mean-pooled over p x p cells (p = ``pool``; ``MapConfig.gm_pool``)."""
     grid = jnp.stack([maps.obstacle, maps.explored], -1)
-    return egocentric_crop(grid, agent_cell * stride, heading, size)
+    return mean_pool(egocentric_crop(grid, agent_cell * stride, heading, size), pool)
+
+
+def mean_pool(x: jnp.ndarray, pool: int) -> jnp.ndarray:
+    """f32[H/p,W/p,C] the means of the p x p blocks of ``x`` f32[H,W,C] (``x`` itself for p = 1)."""
+    if pool == 1:
+        return x
+    h, w, c = x.shape
+    return x.reshape(h // pool, pool, w // pool, pool, c).mean(axis=(1, 3))
 
 
 def egocentric_acoustic_map(maps: MapState, agent_cell, heading, size: int) -> jnp.ndarray:

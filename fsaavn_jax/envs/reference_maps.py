@@ -146,12 +146,22 @@ class TwinMaps:
                     out[i, j] = grid[u, w]
         return out
 
+    @staticmethod
+    def pool(x: np.ndarray, p: int) -> np.ndarray:
+        """Block means over p x p cells, one block at a time."""
+        n = x.shape[0] // p
+        out = np.zeros((n, n) + x.shape[2:], np.float32)
+        for i in range(n):
+            for j in range(n):
+                out[i, j] = x[i * p:(i + 1) * p, j * p:(j + 1) * p].mean(axis=(0, 1))
+        return out
+
     def observation(self, cell, heading: int) -> dict:
         s, cfg = self.stride, self.config
         gm = np.stack([self.obstacle, self.explored], -1)
         free = np.array([[self.is_free((a, b)) for b in range(self.lv)] for a in range(self.lu)], np.float32)
         return {
-            "gm": self.crop(gm, (cell[0] * s, cell[1] * s), heading, cfg.gm_size),
+            "gm": self.pool(self.crop(gm, (cell[0] * s, cell[1] * s), heading, cfg.gm_size), cfg.gm_pool),
             "am": self.crop(self.acoustic[..., None], cell, heading, cfg.am_size),
             "action_map": self.crop(free[..., None], cell, heading, cfg.action_map_size),
         }

@@ -90,7 +90,7 @@ def sample_macro_draws(key: jax.Array, num_steps: int) -> jnp.ndarray:
 class WaypointEnv:
     """Macro-action (waypoint) wrapper of ``AVNavEnv`` with AV-WaN's maps in the observation.
 
-    Observations: the env's (``depth``/``rgb``/``spectrogram``) plus ``gm`` f32[G,G,2] (obstacle,
+    Observations: the env's (``depth``/``rgb``/``spectrogram``) plus ``gm`` f32[G/p,G/p,2] (obstacle,
     explored), ``am`` f32[20,20,1] and ``action_map`` f32[9,9,1] (1 = selectable; the policy masks
     its waypoint distribution with it, as AV-WaN's ``CategoricalNetWithMask``).
     """
@@ -119,7 +119,7 @@ class WaypointEnv:
     def observation_space(self, params=None) -> spaces.Dict:
         obs = dict(self.env.observation_space().spaces)
         m = self.config.maps
-        obs["gm"] = spaces.Box(0.0, 1.0, (m.gm_size, m.gm_size, 2), jnp.float32)
+        obs["gm"] = spaces.Box(0.0, 1.0, (m.gm_obs_size, m.gm_obs_size, 2), jnp.float32)
         obs["am"] = spaces.Box(0.0, float("inf"), (m.am_size, m.am_size, 1), jnp.float32)
         obs["action_map"] = spaces.Box(0.0, 1.0, (m.action_map_size, m.action_map_size, 1), jnp.float32)
         return spaces.Dict(obs)
@@ -144,7 +144,7 @@ class WaypointEnv:
         m, g = self.config.maps, params.geometry
         cell, h = self.agent_cell(state.env, params), state.env.heading
         return {
-            "gm": M.egocentric_geometric_map(state.maps, cell, h, g.stride, m.gm_size),
+            "gm": M.egocentric_geometric_map(state.maps, cell, h, g.stride, m.gm_size, m.gm_pool),
             "am": M.egocentric_acoustic_map(state.maps, cell, h, m.am_size),
             "action_map": M.action_map(state.maps, cell, h, g.stride, m.action_map_size),
         }

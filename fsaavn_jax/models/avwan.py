@@ -9,7 +9,9 @@ them, none after the third), PyTorch's channel-major Flatten, Linear ``hidden`` 
 * audio (``spectrogram`` f32[65,F,2]): 8x8/4, 4x4/2, 3x3/1; 5x5/2, 3x3/2, 3x3/1 when a side is
   below 30 (the 65 x 26 MP3D spectrogram). Replica 65x69 -> 15x16 -> 6x7 -> 4x5.
 * geometric map (``gm`` f32[G,G,2]): 8x8/4, 4x4/2, 3x3/1 for G = 200 (-> 49 -> 23 -> 21);
-  8x8/5, 4x4/4, 3x3/2 for G = 400 (-> 79 -> 19 -> 9); the reference asserts one of the two.
+  8x8/5, 4x4/4, 3x3/2 for G = 400 (-> 79 -> 19 -> 9); the reference asserts one of the two. The
+  cpu protocol's pooled map (``MapConfig.gm_pool`` 2, G = 100) keeps the 200 map's layers
+  (-> 24 -> 11 -> 9), not the reference's.
 * acoustic map (``am`` f32[20,20,1]): 5x5/2, 3x3/1, 3x3/1 (-> 8 -> 6 -> 4).
 * visual (``depth``/``rgb``): 8x8/4, 4x4/2, 3x3/1 (AV-WaN's own ``VisualCNN``, whose third stride
   is 1 and third width 32, unlike AV-Nav's 2 and 64). AV-WaN's train configs have
@@ -54,12 +56,14 @@ MAP_CHANNELS = (32, 64, 32)  # AV-WaN's CNNs all use 32, 64, 32 (AV-Nav's third 
 
 
 def gm_cnn_layers(size: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
-    """(kernels, strides) of ``MapCNN(map_type='gm')`` for a G x G map (200 or 400 only)."""
-    if size == 200:
+    """(kernels, strides) of ``MapCNN(map_type='gm')`` for a G x G map (200 or 400), and of the
+    200 map's layers for the cpu protocol's 100 (the 0.2 m cells of ``MapConfig.gm_pool`` 2)."""
+    if size in (100, 200):
         return (8, 4, 3), (4, 2, 1)
     if size == 400:
         return (8, 4, 3), (5, 4, 2)
-    raise ValueError(f"AV-WaN's geometric-map CNN is defined for 200 or 400 cells (MapCNN asserts), got {size}")
+    raise ValueError(f"AV-WaN's geometric-map CNN is defined for 200 or 400 cells (MapCNN asserts; 100 for a "
+                     f"map pooled 2 x 2), got {size}")
 
 
 def am_cnn_layers() -> tuple[tuple[int, ...], tuple[int, ...]]:
@@ -100,7 +104,7 @@ class WaypointNetConfig:
 
     Attributes:
       audio_shape: the spectrogram (65, 69, 2) Replica or (65, 26, 2) MP3D.
-      gm_size: the geometric-map crop side G (200; 400 for AV-WaN on MP3D).
+      gm_size: the side G of the ``gm`` observation (200; 400 for AV-WaN on MP3D; 100 pooled).
       action_map_size: the action map's side M; the masked head has M * M outputs.
       hidden_size: the encoders' output width and the GRU's (512).
       conv_impl: "auto" | "native" | "im2col" (``encoders.Conv2D``).

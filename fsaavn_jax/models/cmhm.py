@@ -54,6 +54,8 @@ from .avwan import (
     make_cnn,
     masked_logits,
 )
+from fsaavn_jax.envs.maps import mean_pool  # the map's pooling (MapConfig.gm_pool), applied to the mask
+
 from .encoders import Conv2D, cnn_output_hw, visual_input
 from .gru import ScannedGRU
 from .initializers import orthogonal, soundspaces_kaiming
@@ -188,7 +190,8 @@ class AudioAutoEncoder(nn.Module):
 @dataclasses.dataclass(frozen=True)
 class CMHMConfig(WaypointNetConfig):
     """Static shapes of the CMHM policy: ``avwan.WaypointNetConfig``'s (``gm_size`` must be 200, the
-    upsampled mask's side, as in both of Dav-Nav's datasets) and the visual branch's.
+    upsampled mask's side, as in both of Dav-Nav's datasets, or 100 where the map is pooled 2 x 2
+    and the mask with it) and the visual branch's.
 
     Attributes:
       action_map_size: M (3, Dav-Nav's default): M * M waypoints.
@@ -207,10 +210,18 @@ class CMHMConfig(WaypointNetConfig):
             raise ValueError(f"CMHM's visual branch needs depth, rgb or rgbd, got {self.modality!r}")
         h, w = self.audio_shape[:2]
         up = layer_output_hw((h, w), UPSAMPLING[spectrogram_branch(h, w)])
-        if up != (self.gm_size, self.gm_size):
+        if up[0] != up[1] or up[0] % self.gm_size:
             raise ValueError(f"the upsampled {h}x{w} spectrogram is {up[0]}x{up[1]}, not the {self.gm_size}-cell "
-                             "geometric map it is stacked with (CMHM's layers are made for 65x69 / 65x26 and 200)")
+                             "geometric map it is stacked with, nor a multiple (CMHM's layers are made for "
+                             "65x69 / 65x26 and 200)")
         cnn_output_hw(*self.visual_shape, *avwan_visual_cnn_layers())
+
+    @property
+    def mask_pool(self) -> int:
+        """How many upsampled cells per ``gm`` cell and side: 1, or 2 on the cpu protocol's map
+        pooled 2 x 2 (``MapConfig.gm_pool``), where the mask is pooled as the map is."""
+        h, w = self.audio_shape[:2]
+        return layer_output_hw((h, w), UPSAMPLING[spectrogram_branch(h, w)])[0] // self.gm_size
 
     @property
     def name(self) -> str:
@@ -245,6 +256,7 @@ class CMHMPolicy(nn.Module):
         """f32[..., 3H]: [audio, audio-visual, visual] features (the reference's order)."""
         lead, flat = self._flat(obs)
         audio, mask = self.audio_autoencoder(flat(obs["spectrogram"]))
+        mask = jax.vmap(mean_pool, in_axes=(0, None))(mask, self.config.mask_pool)  # as the map (gm_pool)
         av = self.audio_visual_encoder(jnp.concatenate([flat(obs["gm"]), mask], axis=-1))
         visual = self.visual_encoder(flat(visual_input(obs, self.config.modality)))
         x = jnp.concatenate([audio, av, visual], axis=-1)
