@@ -58,16 +58,20 @@ def plan(proto, rows, results_dir: str, separate_seeds: bool = False) -> list[st
         s = 0.0 if done else expected_s(proto, r, len(seeds_to_train(proto, r, results_dir, separate_seeds)))
         total_s += s
         lines.append(f"  {'done ' if done else 'to do'}  {r.key:<48} {r.label:<46} "
-                     f"{'-' if r.random else f'{proto.seeds} x {proto.env_steps(r):,}'} env steps   ~{s / 3600:.1f} h")
+                     f"{'-' if r.random else f'{proto.seeds} x {proto.env_steps(r):,}'} "
+                     f"{'decisions' if r.agent in protocols.TABLE1_AGENTS else 'env steps'}   ~{s / 3600:.1f} h")
     todo = sum(1 for r in rows if not is_complete(results_dir, r, proto.seeds))
     head = [f"protocol {proto.name}: {len(rows)} rows ({todo} to do), {proto.seeds} seeds each (vmapped), evaluation "
             f"{proto.episodes} test episodes x {proto.trials} trial(s) per seed",
             f"train flags: {' '.join(protocols.as_flags(proto.train))}",
             *(f"  {env}: {' '.join(protocols.as_flags(f))}" for env, f in proto.per_env.items()),
+            *(f"  {agent}: {' '.join(protocols.as_flags(f))}" for agent, f in proto.per_agent.items()),
             f"results: {results_dir}"]
     tail = [f"expected wall-clock of what is to do: {total_s / 3600:.1f} h at {proto.expected_steps_per_s:.0f} "
             f"(x {proto.table_speedup:g} on audio tables) "
-            f"training env-steps/s and {proto.expected_eval_steps_per_s:.0f} evaluation env-steps/s (the rates "
+            f"training env-steps/s, {' / '.join(f'{v:g}' for v in proto.waypoint_decisions_per_s.values())} "
+            f"({' / '.join(proto.waypoint_decisions_per_s)}) waypoint decisions/s, "
+            f"and {proto.expected_eval_steps_per_s:.0f} evaluation env-steps/s (the rates "
             "docs/results.md measured for this protocol on a 2-core CPU)"]
     return head + lines + tail
 

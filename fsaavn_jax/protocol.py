@@ -121,6 +121,8 @@ class Protocol:
         ``--dry-run`` turns into wall-clock; where it was measured is in docs/results.md.
       expected_eval_steps_per_s: the same for evaluation.
       table_speedup: the factor by which a row trained on audio tables beats ``expected_steps_per_s``.
+      waypoint_decisions_per_s: audio source -> the training rate of a waypoint agent's row, in
+        decisions/s (its ``env_steps`` are decisions).
       controls: which of ``CONTROLS`` the controls table has.
       table_audio: the (table, sound split) columns whose trained rows train on precomputed audio
         tables (``--audio table``) instead of the per-step render; every row is evaluated on the
@@ -138,6 +140,8 @@ class Protocol:
     per_agent: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
     expected_steps_per_s: float = 150.0
     table_speedup: float = 1.0  # how much faster a ``table_audio`` row trains (measured where set)
+    waypoint_decisions_per_s: dict[str, float] = dataclasses.field(default_factory=lambda: {"table": 10.0,
+                                                                                           "render": 10.0})
     expected_eval_steps_per_s: float = 300.0
     controls: tuple[str, ...] = CONTROLS
     table_audio: frozenset = frozenset()
@@ -172,7 +176,9 @@ class Protocol:
                 **row.train_flags(), "num_seeds": self.seeds}
 
     def steps_per_s(self, row: Row) -> float:
-        """The training rate ``--dry-run`` expects for ``row``."""
+        """The training rate ``--dry-run`` expects for ``row`` (decisions/s for a waypoint agent)."""
+        if row.agent in TABLE1_AGENTS:
+            return self.waypoint_decisions_per_s[row.audio]
         return self.expected_steps_per_s * (self.table_speedup if row.audio == "table" else 1.0)
 
     def env_steps(self, row: Row) -> int:
@@ -230,6 +236,9 @@ _PAPER = Protocol(
     seeds=5, episodes=1000, trials=5, envs=("replica", "mp3d"),
     splits={t: ("telephone", "heard", "unheard") for t in TABLES},
     expected_steps_per_s=100.0,  # 128 px on this 2-core CPU (docs/benchmarks.md: 63-131); a GPU is far faster
+    # AV-WaN at 200 cells, 16 envs, 64 px, one core (bench_waypoint, docs/baselines.md): 2,400 decisions
+    # in a 83 s rendered rollout + a 182 s update; 128 px and 5 envs are not measured.
+    waypoint_decisions_per_s={"table": 9.0, "render": 9.0},
     expected_eval_steps_per_s=60.0,
 )
 
@@ -254,6 +263,10 @@ _CPU = Protocol(
     # machine 268 env-steps/s (1.53x the 175 above), the FSA seeds on a shared one 200-217. A single paired
     # update measured 2.01x (docs/benchmarks.md, session 6), which made --hours start seeds too late.
     table_speedup=1.5,
+    # AV-WaN on the pooled map, one core, the other training (bench_waypoint, docs/baselines.md): 2,400
+    # decisions in a 7.8 s rollout on tables + a 24.6 s update; rendered, the rollout's 150 decisions
+    # take 150 x 0.67 s.
+    waypoint_decisions_per_s={"table": 74.0, "render": 19.0},
     expected_eval_steps_per_s=250.0,  # first row's evaluation, 16 slots, rendered audio: 262-307 (docs/results.md)
     # The Telephone columns of Tables 1-3 train on float16 tables (docs/results.md, "Audio tables"):
     # the controls, trained on the render, keep the FSAAVN row that measures what the tables change.
