@@ -1,7 +1,7 @@
 """Does FSAAVN learn? Train briefly, evaluate on unseen test scenes, compare with the random policy.
 
     python experiments/learning_check.py [--steps 96000] [--episodes 100] [--out runs/learning-check]
-    python experiments/learning_check.py --agent avwan|cmhm [--num-updates 160] [--episodes 100]
+    python experiments/learning_check.py --agent avwan|cmhm [--num-updates 160] [--gm-pool 2] [--episodes 100]
 
 Trains FSAAVN (FSA, depth, Telephone) on the 9 procedural Replica-like training scenes with rendered
 binaural audio, with the cpu protocol's schedule (fsaavn_jax/protocol.py: 64 px, 16 envs x 150
@@ -47,6 +47,8 @@ def parse(argv=None) -> argparse.Namespace:
     ap.add_argument("--steps", type=int, default=96_000, help="env steps of training, fsaavn (default: 96,000)")
     ap.add_argument("--num-updates", type=int, default=None,
                     help="PPO updates of a waypoint baseline (default: the tiny preset's 160)")
+    ap.add_argument("--gm-pool", type=int, default=1,
+                    help="a waypoint baseline's map pooled p x p (train --gm-pool; the cpu protocol's 2)")
     ap.add_argument("--episodes", type=int, default=100, help="test episodes for each policy (default: 100)")
     ap.add_argument("--out", default="runs/learning-check", help="directory for the two run directories")
     ap.add_argument("--min-return-gain", type=float, default=1.0,
@@ -60,6 +62,8 @@ def parse(argv=None) -> argparse.Namespace:
             ap.error(f"{flag} must be positive, got {v}")
     if args.agent == "fsaavn" and args.num_updates is not None:
         ap.error("--num-updates is for the waypoint baselines; fsaavn trains --steps env steps")
+    if args.agent == "fsaavn" and args.gm_pool != 1:
+        ap.error("--gm-pool is for the waypoint baselines; fsaavn has no map")
     return args
 
 
@@ -77,7 +81,8 @@ def check(args: argparse.Namespace) -> dict:
         random_fields = {k: v for k, v in fields.items() if k != "total_steps"}
         where = "test scenes"
     else:  # the tiny preset decides everything else (runs.PRESETS["tiny"]); the agent its reward and decay
-        fields = {"preset": "tiny", "agent": args.agent, "modality": "depth", "seed": args.seed}
+        fields = {"preset": "tiny", "agent": args.agent, "modality": "depth", "seed": args.seed,
+                  "gm_pool": args.gm_pool}
         if args.num_updates is not None:
             fields["num_updates"] = args.num_updates
         random_fields = {k: v for k, v in fields.items() if k != "num_updates"}
