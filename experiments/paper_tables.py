@@ -272,9 +272,23 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
                 _write_row_json(proto, row, results_dir, cfg, {part: wall})
         finally:
             os.unlink(claim)
+            release_memory()
         what = "" if part == "all" else f" seed {part}"
         print(f"row {row.key}{what}: trained in {wall['train_s']:.0f} s, evaluated in {wall['eval_s']:.0f} s -> {out}",
               file=sys.stderr)
+
+
+def release_memory() -> None:
+    """Free a finished part's arrays before the next part builds its env. Its audio tables can stay
+    reachable through jax's compilation caches (the table store is a static field of the env params,
+    so part of the compiled functions' keys): with two table processes on a 24 GB machine, an AV-WaN
+    process's second seed found 5.8 GB free, where one set of tables per process leaves about 13."""
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
 
 
 def main(argv=None) -> int:

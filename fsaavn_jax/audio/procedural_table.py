@@ -221,16 +221,21 @@ def render_scene_table(taps, num_nodes: int, *, scene_idx: int = 0, dtype: str =
 _BUILDER = render_scene_table  # what the cache key hashes (tests replace the module attribute)
 
 
+def _cache_entries(ps, clips: np.ndarray, sound_names: Sequence[str], dtype: str, cache_dir=None):
+    """([key], [path]) of one procedural scene's cached table, one per sound."""
+    root = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    code = _code_digest()
+    keys = [scene_table_key(ps, np.asarray(clips[j], np.float32), dtype, code) for j in range(len(sound_names))]
+    return keys, [cache_path(root, ps, name, dtype, k) for name, k in zip(sound_names, keys)]
+
+
 def scene_table(ps, clips: np.ndarray, sound_names: Sequence[str], *, dtype: str = "uint8", cache_dir=None,
                 use_cache: bool = True, progress: bool = False, report: BuildReport | None = None) -> SceneTable:
     """One procedural scene's table (values [M, N, 4, N, 65, F, 2] of ``dtype``, scale f32[M]) for
     the clips f32[M, T] named ``sound_names``: read from the cache, or built and written to it."""
     report = BuildReport() if report is None else report
     clips = np.asarray(clips, np.float32)
-    root = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    code = _code_digest()
-    keys = [scene_table_key(ps, clips[j], dtype, code) for j in range(len(sound_names))]
-    paths = [cache_path(root, ps, name, dtype, k) for name, k in zip(sound_names, keys)]
+    keys, paths = _cache_entries(ps, clips, sound_names, dtype, cache_dir)
     cached = {}
     for j, (path, key) in enumerate(zip(paths, keys)):
         if use_cache and path.exists():
@@ -275,7 +280,11 @@ def scene_tables(scenes, sound_split: str, sound_subset: str, *, dtype: str = "u
     names, clips = split_clips(sound_split, sound_subset, rate)
     if memory_check:
         est = estimate([p.scene.num_nodes for p in scenes], len(names), rate, dtype)
-        check_memory(est, need_build=True, log=log)
+        # A build's working memory is needed only where a table is not in the cache (a second
+        # training process beside a first one reads them all from it).
+        need_build = not use_cache or not all(path.exists() for p in scenes
+                                               for path in _cache_entries(p, clips, names, dtype, cache_dir)[1])
+        check_memory(est, need_build=need_build, log=log)
     report = BuildReport()
     tables = []
     for p in scenes:
