@@ -5,7 +5,9 @@ The paper draws three conclusions from its tables (Sec. 5):
 * Table 1: "FSAAVN using FSA fusion constantly performs the best ... in all splitting settings",
   against SoundSpaces (Concat), SoundSpaces-EMul, SoundSpaces-EM, CMHM and AV-WaN. The other
   readings of Eq. 1 (``fsa2``, ``fsa-cat``, ``fsa4``, ``fsa8``) are this project's, not rivals
-  in the paper's claim, so they are left out of it.
+  in the paper's claim, so they are left out of it; the same claim is judged with each of them as
+  the claimed row instead of the literal ``fsa`` (``fsa-best-<reading>``): does the claim hold
+  under another reading of the paper's equation?
 * Table 2: "depth works the best with sound input", against RGB, RGBD and blind, for each fusion.
 * Table 3: the CNN encoder is the best choice (with Concat), against ViTScratch-V and Capsule-V.
 
@@ -33,7 +35,7 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy import stats
 
-from fsaavn_jax.protocol import Protocol, Row
+from fsaavn_jax.protocol import TABLE1_READINGS, Protocol, Row
 from fsaavn_jax.results import LEVEL, column_label, row_values, seed_count
 
 METRICS = ("SPLT", "SSPLT", "SRT")
@@ -62,11 +64,17 @@ class Claim:
     name: Callable[[Row], str]
 
 
+def _fsa_best(fusion: str, text: str) -> Claim:
+    """Table 1's claim with Eq. 1 read as ``fusion``, against the paper's five rivals."""
+    return Claim("fsa-best" if fusion == "fsa" else f"fsa-best-{fusion}", text, "table1",
+                 claimed=lambda r: r.agent == "fsaavn" and r.fusion == fusion,
+                 rival=lambda r: r.agent != "fsaavn" or r.fusion in PAPER_TABLE1_FUSIONS,
+                 group=lambda r: (r.env, r.split), name=lambda r: r.label.split(",")[0])
+
+
 CLAIMS = (
-    Claim("fsa-best", "FSA fusion performs best (Table 1)", "table1",
-          claimed=lambda r: r.agent == "fsaavn" and r.fusion == "fsa",
-          rival=lambda r: r.agent != "fsaavn" or r.fusion in PAPER_TABLE1_FUSIONS,
-          group=lambda r: (r.env, r.split), name=lambda r: r.label.split(",")[0]),
+    _fsa_best("fsa", "FSA fusion performs best (Table 1)"),
+    *(_fsa_best(f, f"FSA fusion performs best, Eq. 1 read as {f} (Table 1, docs/fusion.md)") for f in TABLE1_READINGS),
     Claim("depth-best", "depth works best with sound (Table 2)", "table2",
           claimed=lambda r: r.modality == "depth", rival=lambda r: r.modality != "depth",
           group=lambda r: (r.env, r.split, r.fusion), name=lambda r: r.modality),

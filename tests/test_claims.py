@@ -86,6 +86,27 @@ def test_fsa_claim_on_stored_seeds(tmp_path):
     assert "open: 1 row(s) short of 3 seeds" in line
 
 
+def test_each_reading_of_eq1_is_judged_against_the_same_rivals(tmp_path):
+    p = protocols.get("cpu")
+    claim = next(c for c in CLAIMS if c.key == "fsa-best-fsa2")
+    tel = [r for r in p.rows("table1") if r.split == "telephone"]
+    fsa2 = next(r for r in tel if claim.claimed(r))
+    assert fsa2.fusion == "fsa2" and sum(map(claim.claimed, tel)) == 1
+    rivals = [r for r in tel if claim.rival(r)]
+    assert rivals == [r for r in tel if next(c for c in CLAIMS if c.key == "fsa-best").rival(r)]
+    assert {c.key for c in CLAIMS} >= {"fsa-best", "fsa-best-fsa2", "fsa-best-fsa-cat", "fsa-best-fsa4", "fsa-best-fsa8"}
+    _store(tmp_path, fsa2, [0.94, 0.985, 0.97])
+    _store(tmp_path, rivals[0], [0.835, 0.885, 0.835])  # Concat
+    srt = next(j for j in judge(p, claim, str(tmp_path)) if j.claimed.split == "telephone" and j.metric == "SRT")
+    d = srt.diffs[0]
+    # Welch by hand: means 0.965 and 0.851667, variances 0.000525 and 0.000833 over 3 each.
+    se = math.sqrt(0.000525 / 3 + 0.000833333 / 3)
+    dof = se**4 / ((0.000525 / 3) ** 2 / 2 + (0.000833333 / 3) ** 2 / 2)
+    assert d.diff == pytest.approx(0.113333, abs=1e-5)
+    assert d.low == pytest.approx(0.113333 - stats.t.ppf(0.975, dof) * se, abs=1e-4) and d.outcome == "better"
+    assert srt.verdict == "open" and len(srt.missing) == 4  # EMul, EM, AV-WaN, CMHM have no results here
+
+
 def test_depth_claim_compares_modalities_within_each_fusion(tmp_path):
     p = protocols.get("cpu")
     claim = next(c for c in CLAIMS if c.key == "depth-best")
