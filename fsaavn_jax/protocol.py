@@ -263,10 +263,10 @@ _CPU = Protocol(
     # machine 268 env-steps/s (1.53x the 175 above), the FSA seeds on a shared one 200-217. A single paired
     # update measured 2.01x (docs/benchmarks.md, session 6), which made --hours start seeds too late.
     table_speedup=1.5,
-    # AV-WaN on the pooled map, one core, the other training (bench_waypoint, docs/baselines.md): 2,400
-    # decisions in a 7.8 s rollout on tables + a 24.6 s update; rendered, the rollout's 150 decisions
-    # take 150 x 0.67 s.
-    waypoint_decisions_per_s={"table": 74.0, "render": 19.0},
+    # AV-WaN on the pooled map, one core, the other training: its Table 1 seeds trained 120k decisions
+    # in 1,309-1,345 s on tables (89-92/s; bench_waypoint's parts, docs/baselines.md, gave 74); rendered,
+    # the rollout's 150 decisions take 150 x 0.67 s (not trained yet; estimated from the parts).
+    waypoint_decisions_per_s={"table": 90.0, "render": 19.0},
     expected_eval_steps_per_s=250.0,  # first row's evaluation, 16 slots, rendered audio: 262-307 (docs/results.md)
     # The Telephone columns of Tables 1-3 train on float16 tables (docs/results.md, "Audio tables"):
     # the controls, trained on the render, keep the FSAAVN row that measures what the tables change.
