@@ -29,6 +29,8 @@ import time
 import jax
 import jax.numpy as jnp
 
+from runtime_flags import describe
+
 from fsaavn_jax.envs import maps as M
 from fsaavn_jax.envs.avnav import sample_draws
 from fsaavn_jax.envs.waypoint import WaypointState, sample_macro_draws
@@ -71,6 +73,7 @@ def main(argv=None):
                                  "--agent", args.agent, "--audio", args.audio, "--image-size",
                                  str(args.image_size), "--table-dtype", "float16", "--num-envs", str(args.envs),
                                  "--gm-pool", str(args.gm_pool)]))
+    print(json.dumps(describe()), flush=True)  # the XLA flags and allocator settings in force
     env, params, where = build_env(config)
     wenv = env.waypoint
     n = args.envs
@@ -137,25 +140,26 @@ def main(argv=None):
         s = WaypointState(env=es.replace(heading=(es.heading + jax.random.randint(k, (), 0, 4)) % 4), maps=maps)
         return jax.vmap(wenv.observe_maps, in_axes=(0, None))(s, params)
 
-    def macro_step(k):
+    def decision(k):
+        """(draws f32[n,K,D], waypoint i32[n]) of one random decision per env."""
         ka, kd = jax.random.split(k)
         a = jax.random.randint(ka, (n,), 0, num_waypoints)
         d = jax.vmap(lambda kk: sample_macro_draws(kk, wenv.config.max_low_level_steps))(jax.random.split(kd, n))
+        return d, a
+
+    def macro_step(k):
+        d, a = decision(k)
         obs_, s, r, done, info = jax.vmap(wenv.step_from_draws, in_axes=(0, 0, 0, None))(d, state, a, params)
         return (obs_, r, done, jnp.max(info["num_low_level_steps"]).astype(jnp.float32))
 
     def macro_scan(k):
         """The same decision as a fixed 10-step ``lax.scan`` (``trace_from_draws``), to compare loops."""
-        ka, kd = jax.random.split(k)
-        a = jax.random.randint(ka, (n,), 0, num_waypoints)
-        d = jax.vmap(lambda kk: sample_macro_draws(kk, wenv.config.max_low_level_steps))(jax.random.split(kd, n))
+        d, a = decision(k)
         return jax.vmap(wenv.trace_from_draws, in_axes=(0, 0, 0, None))(d, state, a, params)
 
     def macro_masked_scan(k):
         """The decision's loop as a fixed K-step scan whose steps after the end leave the carry as it is."""
-        ka, kd = jax.random.split(k)
-        a = jax.random.randint(ka, (n,), 0, num_waypoints)
-        d = jax.vmap(lambda kk: sample_macro_draws(kk, wenv.config.max_low_level_steps))(jax.random.split(kd, n))
+        d, a = decision(k)
 
         def one(d_, s_, a_):
             cond, body, carry0 = wenv._macro_loop(d_, s_, a_, params)

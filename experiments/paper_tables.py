@@ -59,7 +59,7 @@ def plan(proto, rows, results_dir: str, separate_seeds: bool = False) -> list[st
         total_s += s
         lines.append(f"  {'done ' if done else 'to do'}  {r.key:<48} {r.label:<46} "
                      f"{'-' if r.random else f'{proto.seeds} x {proto.env_steps(r):,}'} "
-                     f"{'decisions' if r.agent in protocols.TABLE1_AGENTS else 'env steps'}   ~{s / 3600:.1f} h")
+                     f"{'decisions' if r.waypoint else 'env steps'}   ~{s / 3600:.1f} h")
     todo = sum(1 for r in rows if not is_complete(results_dir, r, proto.seeds))
     head = [f"protocol {proto.name}: {len(rows)} rows ({todo} to do), {proto.seeds} seeds each (vmapped), evaluation "
             f"{proto.episodes} test episodes x {proto.trials} trial(s) per seed",

@@ -79,6 +79,11 @@ class Row:
         return f"{self.env}-{self.split}-{net}-{self.modality}{deaf}{table}"
 
     @property
+    def waypoint(self) -> bool:
+        """A waypoint baseline's row: its env steps are decisions, trained at their own rate."""
+        return self.agent != "fsaavn"
+
+    @property
     def label(self) -> str:
         if self.random:
             return "uniform random policy"
@@ -177,7 +182,7 @@ class Protocol:
 
     def steps_per_s(self, row: Row) -> float:
         """The training rate ``--dry-run`` expects for ``row`` (decisions/s for a waypoint agent)."""
-        if row.agent in TABLE1_AGENTS:
+        if row.waypoint:
             return self.waypoint_decisions_per_s[row.audio]
         return self.expected_steps_per_s * (self.table_speedup if row.audio == "table" else 1.0)
 
