@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from fsaavn_jax.models.avwan import MASKED_LOGIT, AVWaNConfig, AVWaNPolicy, WaypointNetConfig, masked_logits
-from fsaavn_jax.models.cmhm import CMHMConfig, CMHMPolicy, ConvTranspose2D
+from fsaavn_jax.models.cmhm import CMHMConfig, CMHMPolicy, _Stack, conv_transpose, conv_valid
 from fsaavn_jax.models.policy import count_params
 
 
@@ -230,21 +230,50 @@ def test_hidden_state_resets_where_done(which, request):
     assert np.abs(np.asarray(v_zero[0]) - np.asarray(value[0])).min() > 1e-6
 
 
-def test_conv_transpose_is_torch_conv_transpose2d():
+@pytest.mark.parametrize("shape,kernel,strides", [((1, 3, 4, 2), (2, 3), (3, 2)), ((2, 5, 4, 3), (8, 8), (3, 3)),
+                                                  ((1, 4, 3, 5), (5, 2), (3, 4)), ((1, 3, 3, 4), (4, 4), (1, 1))])
+def test_conv_transpose_is_torch_conv_transpose2d(shape, kernel, strides):
     """y[o, s*q + a] += x[i, q] * w[a, i, o] with output (n - 1) * s + k, per axis (PyTorch's definition)."""
-    x = jax.random.normal(jax.random.key(7), (1, 3, 4, 2))
-    layer = ConvTranspose2D(3, (2, 3), (3, 2))
-    v = layer.init(jax.random.key(8), x)
-    y = np.asarray(layer.apply(v, x))
-    w, bias = np.asarray(v["params"]["kernel"]), np.asarray(v["params"]["bias"])
-    xn = np.asarray(x)
-    ref = np.zeros((1, (3 - 1) * 3 + 2, (4 - 1) * 2 + 3, 3)) + bias
-    for q in range(3):
-        for r in range(4):
-            for a in range(2):
-                for c in range(3):
-                    ref[0, 3 * q + a, 2 * r + c] += xn[0, q, r] @ w[a, c]
+    x = np.asarray(jax.random.normal(jax.random.key(7), shape))
+    w = np.asarray(jax.random.normal(jax.random.key(8), kernel + (shape[-1], 3)))
+    y = np.asarray(conv_transpose(jnp.asarray(x), jnp.asarray(w), strides))
+    (n, h, wd, _), (kh, kw), (sh, sw) = shape, kernel, strides
+    ref = np.zeros((n, (h - 1) * sh + kh, (wd - 1) * sw + kw, 3))
+    for q in range(h):
+        for r in range(wd):
+            for a in range(kh):
+                for c in range(kw):
+                    ref[:, sh * q + a, sw * r + c] += x[:, q, r] @ w[a, c]
     np.testing.assert_allclose(y, ref, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("cin,cout", [(2, 6), (6, 2)])  # both of conv_valid's forms
+def test_conv_valid_and_its_gradients_match_xla_conv(cin, cout):
+    x = jax.random.normal(jax.random.key(1), (2, 7, 9, cin))
+    w = jax.random.normal(jax.random.key(2), (2, 4, cin, cout))
+    g = jax.random.normal(jax.random.key(3), (2, 6, 6, cout))
+
+    def xla(x, w):
+        return jax.lax.conv_general_dilated(x, w, (1, 1), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+    for f in (conv_valid, xla):
+        assert f(x, w).shape == (2, 6, 6, cout)
+    np.testing.assert_allclose(conv_valid(x, w), xla(x, w), rtol=1e-5, atol=1e-5)
+    ours = jax.grad(lambda x, w: jnp.sum(conv_valid(x, w) * g), (0, 1))(x, w)
+    theirs = jax.grad(lambda x, w: jnp.sum(xla(x, w) * g), (0, 1))(x, w)
+    for a, b in zip(ours, theirs):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_upsampling_in_chunks_is_the_upsampling_in_one_piece():
+    """Same values and gradients whether the branch runs over chunks (6 samples in 3 x 2) or at once."""
+    layers = ((4, (3, 3), (2, 2), True), (2, (1, 3), (1, 1), False))
+    x = jax.random.normal(jax.random.key(4), (6, 5, 6, 2))
+    chunked, whole = _Stack(layers, chunk=2), _Stack(layers, chunk=6)
+    v = whole.init(jax.random.key(5), x)
+    np.testing.assert_allclose(chunked.apply(v, x), whole.apply(v, x), rtol=1e-6, atol=1e-6)
+    ga, gb = (jax.grad(lambda p, m=m: jnp.sum(m.apply(p, x) ** 2))(v) for m in (chunked, whole))
+    jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5), ga, gb)
 
 
 @pytest.mark.slow  # about 25 s per shape on a 2-core CPU; experiments/run_slow_tests.sh

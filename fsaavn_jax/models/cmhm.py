@@ -42,6 +42,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import flax.linen as nn
+import numpy as np
 from jax import lax
 
 from .avwan import (
@@ -97,58 +98,162 @@ def torch_default_uniform(fan_in: int):
     return init
 
 
-class ConvTranspose2D(nn.Module):
-    """PyTorch ``ConvTranspose2d`` (padding 0, no output padding): f32[N,H,W,C] ->
-    f32[N,(H-1)*sh+kh,(W-1)*sw+kw,features]. ``kernel`` f32[kh,kw,C,features] is torch's weight
-    [C,features,kh,kw] transposed, so y[o, s*q + a] += x[i, q] * kernel[a, :, i, o] exactly (the
-    dilated-input convolution with the flipped kernel)."""
+# Samples per chunk of the upsampling branch. Its activations are ~30 MB a sample (200 x 212 x 32
+# floats and their neighbours); a PPO minibatch of 600 in one piece needs ~10 GB for the backward,
+# and jaxlib 0.10.2's YNNPACK failed ("YNNPACK operation failed") on it. Chunks are rematerialised.
+UPSAMPLING_CHUNK = 64
+
+
+def conv_valid(x: jax.Array, kernel: jax.Array, bias: jax.Array | None = None) -> jax.Array:
+    """Stride-1 VALID convolution without XLA's conv: f32[N,H,W,C], kernel f32[kh,kw,C,O] ->
+    f32[N,H-kh+1,W-kw+1,O].
+
+    Why not ``lax.conv_general_dilated``: on the CPU its kernel gradient for these shapes was ~10x
+    slower than a matmul (docs/baselines.md, "CMHM's upsampling"). Where C <= O the kh*kw shifted
+    windows are concatenated into patches (C*kh*kw columns, small here) and multiplied once;
+    otherwise each input pixel is multiplied once by every tap, u = x @ K f32[N,H,W,kh*kw*O], and the
+    output sums u's shifted windows (O*kh*kw small there). Every product is a 2-D matmul: with the
+    pixels left as three batch-like axes, XLA's CPU dot, its bias add and its kernel gradient
+    were 4-10x slower (same page); so ``bias`` f32[O], where given, is added to the 2-D product.
+    """
+    kh, kw, c, o = kernel.shape
+    n, ho, wo = x.shape[0], x.shape[1] - kh + 1, x.shape[2] - kw + 1
+    taps = [(a, b) for a in range(kh) for b in range(kw)]
+    if c <= o:
+        patches = jnp.concatenate([x[:, a:a + ho, b:b + wo] for a, b in taps], axis=-1)
+        y = patches.reshape(-1, kh * kw * c) @ kernel.reshape(kh * kw * c, o)
+        return (y if bias is None else y + bias).reshape(n, ho, wo, o)
+    u = x.reshape(-1, c) @ kernel.transpose(2, 0, 1, 3).reshape(c, kh * kw * o)
+    u = u.reshape(x.shape[:3] + (kh, kw, o))
+    y = sum(u[:, a:a + ho, b:b + wo, a, b] for a, b in taps)
+    return y if bias is None else y + bias
+
+
+def transpose_phases(x: jax.Array, kernel: jax.Array, strides: tuple[int, int],
+                     bias: jax.Array | None = None) -> jax.Array:
+    """``nn.ConvTranspose2d`` (padding 0) in phase-major form: f32[N,H,W,C], kernel f32[kh,kw,C,O] ->
+    z f32[N,P,Q,sh,sw,O] with y[sh*p + r, sw*q + c] = z[p, q, r, c], where y is the transposed
+    convolution's output, f32[(H-1)*sh+kh, (W-1)*sw+kw] per channel, extended by zeros to P*sh x Q*sw.
+
+    Why: the direct form, a convolution over the input dilated by the stride, multiplies mostly
+    inserted zeros (8/9 of them for CMHM's 8x8/3 upsampling). Per axis, write the kernel tap
+    a = j*s + r (the kernel zero-padded to J*s taps, J = ceil(k/s)); then
+    y[s*p + r] = sum_j x[p - j] * k[j*s + r]: for each phase r a full correlation of x with J
+    taps, so all s_h*s_w phases are the output channels of one J_h x J_w convolution of x padded
+    by J - 1 (P = H + J_h - 1). Past (n-1)*s + k only the zero-padded taps meet x: y is 0 there
+    (``bias`` f32[O] there, where given: it is added to every phase).
+    """
+    (kh, kw), (sh, sw) = kernel.shape[:2], strides
+    c, o = kernel.shape[2:]
+    jh, jw = -(-kh // sh), -(-kw // sw)
+    k = jnp.pad(kernel, ((0, jh * sh - kh), (0, jw * sw - kw), (0, 0), (0, 0)))
+    k = k.reshape(jh, sh, jw, sw, c, o)[::-1, :, ::-1]  # [j, r, j', r', C, O], taps flipped: a correlation
+    k = k.transpose(0, 2, 4, 1, 3, 5).reshape(jh, jw, c, sh * sw * o)
+    z = conv_valid(jnp.pad(x, ((0, 0), (jh - 1, jh - 1), (jw - 1, jw - 1), (0, 0))), k,
+                   None if bias is None else jnp.tile(bias, sh * sw))
+    return z.reshape(z.shape[:3] + (sh, sw, o))
+
+
+def from_phases(z: jax.Array, hw: tuple[int, int]) -> jax.Array:
+    """f32[N,P,Q,sh,sw,C] phase-major -> f32[N,h,w,C], the first h x w of the interleaved image."""
+    n, p, q, sh, sw, c = z.shape
+    return z.transpose(0, 1, 3, 2, 4, 5).reshape(n, p * sh, q * sw, c)[:, :hw[0], :hw[1]]
+
+
+def conv_transpose(x: jax.Array, kernel: jax.Array, strides: tuple[int, int],
+                   bias: jax.Array | None = None) -> jax.Array:
+    """``nn.ConvTranspose2d`` (padding 0, no output padding): f32[N,H,W,C], kernel f32[kh,kw,C,O]
+    (torch's [C,O,kh,kw] weight transposed), ``bias`` f32[O] -> f32[N,(H-1)*sh+kh,(W-1)*sw+kw,O]."""
+    (kh, kw), (sh, sw) = kernel.shape[:2], strides
+    return from_phases(transpose_phases(x, kernel, strides, bias), ((x.shape[1] - 1) * sh + kh, (x.shape[2] - 1) * sw + kw))
+
+
+def row_conv_phases(z: jax.Array, kernel: jax.Array) -> jax.Array:
+    """A 1 x K stride-1 convolution of an image given in phases: z f32[N,P,Q,sh,sw,C] (see
+    :func:`transpose_phases`), kernel f32[1,K,C,O] -> phases f32[N,P,Q',sh,sw,O], Q' = Q - M + 1.
+
+    Why: CMHM's upsampling ends ConvT -> ReLU -> Conv 1 x K; interleaving the ConvT's 32 channels
+    into the 200 x 212 image costs a transpose of its largest tensor (and another in the backward).
+    In phases, output column sw*q + r' reads input columns sw*q + r' + b = sw*(q + m) + r'':
+    M = (sw + K - 2) // sw + 1 taps over q, the phases (r'', C) -> (r', O) mixed by
+    K'[m, r'', r'] = k[sw*m + r'' - r'] (zero outside [0, K)); the row phases r ride along.
+    """
+    _, kw, c, o = kernel.shape
+    n, p, q, sh, sw, _ = z.shape
+    m_taps = (sw + kw - 2) // sw + 1
+    tap = sw * np.arange(m_taps)[:, None, None] + np.arange(sw)[None, :, None] - np.arange(sw)[None, None, :]
+    kk = jnp.where(((tap >= 0) & (tap < kw))[..., None, None], kernel[0][np.clip(tap, 0, kw - 1)], 0.0)
+    kk = kk.transpose(1, 3, 0, 2, 4).reshape(sw * c, m_taps * sw * o)  # rows (r'', C), columns (m, r', O)
+    u = (z.reshape(-1, sw * c) @ kk).reshape(n, p, q, sh, m_taps, sw, o)
+    return sum(u[:, :, m:m + q - m_taps + 1, :, m] for m in range(m_taps))
+
+
+class _LayerParams(nn.Module):
+    """The ``kernel`` f32[kh,kw,C,features] and ``bias`` f32[features] of one layer, with PyTorch's
+    default init (U(+-1/sqrt(fan_in)); fan_in of a ConvTranspose2d is ``features * kh * kw``, as
+    torch computes it from its [C,features,kh,kw] weight). For a transposed layer the kernel is torch's
+    weight transposed, so y[o, s*q + a] += x[i, q] * kernel[a, :, i, o] exactly."""
 
     features: int
     kernel_size: tuple[int, int]
-    strides: tuple[int, int]
+    transposed: bool
 
     @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
+    def __call__(self, in_channels: int) -> tuple[jax.Array, jax.Array]:
         kh, kw = self.kernel_size
-        fan_in = self.features * kh * kw  # torch: weight.size(1) * receptive field for ConvTranspose
-        kernel = self.param("kernel", torch_default_uniform(fan_in), (kh, kw, x.shape[-1], self.features))
-        bias = self.param("bias", torch_default_uniform(fan_in), (self.features,))
-        y = lax.conv_general_dilated(x, jnp.flip(kernel, (0, 1)), (1, 1), ((kh - 1, kh - 1), (kw - 1, kw - 1)),
-                                     lhs_dilation=self.strides, dimension_numbers=("NHWC", "HWIO", "NHWC"))
-        return y + bias
+        fan_in = (self.features if self.transposed else in_channels) * kh * kw
+        init = torch_default_uniform(fan_in)
+        return (self.param("kernel", init, (kh, kw, in_channels, self.features)),
+                self.param("bias", init, (self.features,)))
 
 
-class _TorchConv(nn.Module):
-    """VALID ``nn.Conv2d`` with a non-square kernel and PyTorch's default init (weights and bias)."""
-
-    features: int
-    kernel_size: tuple[int, int]
-    strides: tuple[int, int]
-
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        kh, kw = self.kernel_size
-        fan_in = x.shape[-1] * kh * kw
-        kernel = self.param("kernel", torch_default_uniform(fan_in), (kh, kw, x.shape[-1], self.features))
-        bias = self.param("bias", torch_default_uniform(fan_in), (self.features,))
-        y = lax.conv_general_dilated(x, kernel, self.strides, "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"))
-        return y + bias
+def _divisor_at_most(n: int, cap: int) -> int:
+    return max(d for d in range(1, min(n, cap) + 1) if n % d == 0)
 
 
 class _Stack(nn.Module):
-    """A table of ``UPSAMPLING``/``DECODER`` layers, each followed by a ReLU (``relu_first``: one before too)."""
+    """A table of ``UPSAMPLING``/``DECODER`` layers, each followed by a ReLU (``relu_first``: one
+    before too): f32[N,H,W,C] -> f32[N,H',W',C'], run over chunks of at most ``chunk`` samples
+    (a divisor of N), each rematerialised in the backward pass (``UPSAMPLING_CHUNK`` says why)."""
 
     layers: tuple
     relu_first: bool = False
+    chunk: int = UPSAMPLING_CHUNK
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        if self.relu_first:
-            x = nn.relu(x)
+        weights, c = [], x.shape[-1]
         for i, (f, k, s, transposed) in enumerate(self.layers):
-            layer = ConvTranspose2D if transposed else _TorchConv
-            x = nn.relu(layer(f, k, s, name=f"layer{i}")(x))
-        return x
+            if not transposed and tuple(s) != (1, 1):
+                raise ValueError(f"layer {i}: conv_valid is stride 1, the tables' convs are; got {s}")
+            weights.append(_LayerParams(f, k, transposed, name=f"layer{i}")(c))
+            c = f
+
+        def run(v):
+            if self.relu_first:
+                v = nn.relu(v)
+            i = 0
+            while i < len(self.layers):
+                (kernel, bias), (_, k, s, transposed) = weights[i], self.layers[i]
+                nxt = self.layers[i + 1] if i + 1 < len(self.layers) else None
+                if transposed and nxt is not None and not nxt[3] and nxt[1][0] == 1:
+                    # ConvT -> ReLU -> Conv 1 x K, kept in phases (row_conv_phases says why)
+                    hw = ((v.shape[1] - 1) * s[0] + k[0], (v.shape[2] - 1) * s[1] + k[1] - nxt[1][1] + 1)
+                    z = nn.relu(transpose_phases(v, kernel, s, bias))
+                    kernel, bias = weights[i + 1]
+                    v = nn.relu(from_phases(row_conv_phases(z, kernel), hw) + bias)
+                    i += 2
+                    continue
+                v = nn.relu(conv_transpose(v, kernel, s, bias) if transposed else conv_valid(v, kernel, bias))
+                i += 1
+            return v
+
+        n = x.shape[0]
+        size = _divisor_at_most(n, self.chunk)
+        if size == n:
+            return run(x)
+        y = lax.map(jax.checkpoint(run), x.reshape((n // size, size) + x.shape[1:]))
+        return y.reshape((n,) + y.shape[2:])
 
 
 class AudioAutoEncoder(nn.Module):
