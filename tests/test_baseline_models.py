@@ -274,6 +274,11 @@ def test_upsampling_in_chunks_is_the_upsampling_in_one_piece():
     np.testing.assert_allclose(chunked.apply(v, x), whole.apply(v, x), rtol=1e-6, atol=1e-6)
     ga, gb = (jax.grad(lambda p, m=m: jnp.sum(m.apply(p, x) ** 2))(v) for m in (chunked, whole))
     jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5), ga, gb)
+    # the ConvT -> ReLU -> 1 x K pair runs in phases (row_conv_phases); it is the plain composition
+    p = v["params"]
+    plain = jax.nn.relu(conv_transpose(x, p["layer0"]["kernel"], (2, 2)) + p["layer0"]["bias"])
+    plain = jax.nn.relu(conv_valid(plain, p["layer1"]["kernel"]) + p["layer1"]["bias"])
+    np.testing.assert_allclose(whole.apply(v, x), plain, rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.slow  # about 25 s per shape on a 2-core CPU; experiments/run_slow_tests.sh
