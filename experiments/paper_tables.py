@@ -69,8 +69,10 @@ def plan(proto, rows, results_dir: str, separate_seeds: bool = False) -> list[st
             f"results: {results_dir}"]
     tail = [f"expected wall-clock of what is to do: {total_s / 3600:.1f} h at {proto.expected_steps_per_s:.0f} "
             f"(x {proto.table_speedup:g} on audio tables) "
-            f"training env-steps/s, {' / '.join(f'{v:g}' for v in proto.waypoint_decisions_per_s.values())} "
-            f"({' / '.join(proto.waypoint_decisions_per_s)}) waypoint decisions/s, "
+            f"training env-steps/s, waypoint decisions/s "
+            + ", ".join(f"{agent} {' / '.join(f'{v:g}' for v in r.values())} ({' / '.join(r)})"
+                        for agent, r in proto.waypoint_decisions_per_s.items())
+            + ", "
             f"and {proto.expected_eval_steps_per_s:.0f} evaluation env-steps/s (the rates "
             "docs/results.md measured for this protocol on a 2-core CPU)"]
     return head + lines + tail

@@ -126,8 +126,8 @@ class Protocol:
         ``--dry-run`` turns into wall-clock; where it was measured is in docs/results.md.
       expected_eval_steps_per_s: the same for evaluation.
       table_speedup: the factor by which a row trained on audio tables beats ``expected_steps_per_s``.
-      waypoint_decisions_per_s: audio source -> the training rate of a waypoint agent's row, in
-        decisions/s (its ``env_steps`` are decisions).
+      waypoint_decisions_per_s: waypoint agent -> audio source -> the training rate of its rows,
+        in decisions/s (their ``env_steps`` are decisions).
       controls: which of ``CONTROLS`` the controls table has.
       table_audio: the (table, sound split) columns whose trained rows train on precomputed audio
         tables (``--audio table``) instead of the per-step render; every row is evaluated on the
@@ -145,8 +145,8 @@ class Protocol:
     per_agent: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
     expected_steps_per_s: float = 150.0
     table_speedup: float = 1.0  # how much faster a ``table_audio`` row trains (measured where set)
-    waypoint_decisions_per_s: dict[str, float] = dataclasses.field(default_factory=lambda: {"table": 10.0,
-                                                                                           "render": 10.0})
+    waypoint_decisions_per_s: dict[str, dict[str, float]] = dataclasses.field(
+        default_factory=lambda: {a: {"table": 10.0, "render": 10.0} for a in ("avwan", "cmhm")})
     expected_eval_steps_per_s: float = 300.0
     controls: tuple[str, ...] = CONTROLS
     table_audio: frozenset = frozenset()
@@ -183,7 +183,7 @@ class Protocol:
     def steps_per_s(self, row: Row) -> float:
         """The training rate ``--dry-run`` expects for ``row`` (decisions/s for a waypoint agent)."""
         if row.waypoint:
-            return self.waypoint_decisions_per_s[row.audio]
+            return self.waypoint_decisions_per_s[row.agent][row.audio]
         return self.expected_steps_per_s * (self.table_speedup if row.audio == "table" else 1.0)
 
     def env_steps(self, row: Row) -> int:
@@ -243,7 +243,7 @@ _PAPER = Protocol(
     expected_steps_per_s=100.0,  # 128 px on this 2-core CPU (docs/benchmarks.md: 63-131); a GPU is far faster
     # AV-WaN at 200 cells, 16 envs, 64 px, one core (bench_waypoint, docs/baselines.md): 2,400 decisions
     # in a 83 s rendered rollout + a 182 s update; 128 px and 5 envs are not measured.
-    waypoint_decisions_per_s={"table": 9.0, "render": 9.0},
+    waypoint_decisions_per_s={"avwan": {"table": 9.0, "render": 9.0}, "cmhm": {"table": 9.0, "render": 9.0}},
     expected_eval_steps_per_s=60.0,
 )
 
@@ -271,7 +271,10 @@ _CPU = Protocol(
     # AV-WaN on the pooled map, one core, the other training: its Table 1 seeds trained 120k decisions
     # in 1,309-1,345 s on tables (89-92/s; bench_waypoint's parts, docs/baselines.md, gave 74); rendered,
     # the rollout's 150 decisions take 150 x 0.67 s (not trained yet; estimated from the parts).
-    waypoint_decisions_per_s={"table": 90.0, "render": 19.0},
+    # CMHM, one core, the other training (bench_waypoint --agent cmhm --gm-pool 2 --ppo, docs/baselines.md):
+    # update 337 s, rendered rollout 103 s per 2,400 decisions (5.5/s); on tables the rollout is estimated
+    # at 27 s (AV-WaN's 7.8 s plus the upsampling's forward for 2,400 spectrograms), so 6.6/s.
+    waypoint_decisions_per_s={"avwan": {"table": 90.0, "render": 19.0}, "cmhm": {"table": 6.6, "render": 5.5}},
     expected_eval_steps_per_s=250.0,  # first row's evaluation, 16 slots, rendered audio: 262-307 (docs/results.md)
     # The Telephone columns of Tables 1-3 train on float16 tables (docs/results.md, "Audio tables"):
     # the controls, trained on the render, keep the FSAAVN row that measures what the tables change.

@@ -95,7 +95,9 @@ def test_tables_share_rows_and_the_cpu_protocol_covers_the_issue():
     assert p.steps_per_s(table_row) == p.table_speedup * p.steps_per_s(p.rows("controls")[0]) > p.expected_steps_per_s
     # A waypoint row's rate is in decisions/s, per audio source, and its maps are pooled 2 x 2.
     avwan = [r for r in p.rows("table1") if r.agent == "avwan"]
-    assert {r.audio: p.steps_per_s(r) for r in avwan} == p.waypoint_decisions_per_s
+    assert {r.audio: p.steps_per_s(r) for r in avwan} == p.waypoint_decisions_per_s["avwan"]
+    cmhm = [r for r in p.rows("table1") if r.agent == "cmhm"]
+    assert {r.audio: p.steps_per_s(r) for r in cmhm} == p.waypoint_decisions_per_s["cmhm"]
     assert all(p.train_config(r)["gm_pool"] == 2 for r in avwan)
     assert {r.split for r in p.rows("table1")} == {"telephone", "unheard"}
     assert {r.encoder for r in p.rows("table3")} == {"cnn", "vit-v", "capsule-v"}
