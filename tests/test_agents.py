@@ -179,7 +179,8 @@ def test_tiny_cmhm_trains(tmp_path):
 
 
 # CMHM's run is the slow one (67 s on an idle 2-core machine, against AV-WaN's 45): it runs outside CI
-# (experiments/run_slow_tests.sh); test_tiny_cmhm_trains keeps CMHM's training in the fast suite.
+# (experiments/run_slow_tests.sh), as does test_tiny_cmhm_trains; the fast suite builds and applies
+# CMHM's network (tests/test_baseline_models.py) but does not train it.
 @pytest.mark.parametrize("agent,actions", [("avwan", 81), pytest.param("cmhm", 9, marks=pytest.mark.slow)])
 def test_smoke_preset_trains_checkpoints_and_evaluates(agent, actions, tmp_path):
     """``--preset smoke --agent avwan|cmhm`` end to end: config (the baselines' 0.25 reward scale and
