@@ -242,8 +242,10 @@ _PAPER = Protocol(
     splits={t: ("telephone", "heard", "unheard") for t in TABLES},
     expected_steps_per_s=100.0,  # 128 px on this 2-core CPU (docs/benchmarks.md: 63-131); a GPU is far faster
     # AV-WaN at 200 cells, 16 envs, 64 px, one core (bench_waypoint, docs/baselines.md): 2,400 decisions
-    # in a 83 s rendered rollout + a 182 s update; 128 px and 5 envs are not measured.
-    waypoint_decisions_per_s={"avwan": {"table": 9.0, "render": 9.0}, "cmhm": {"table": 9.0, "render": 9.0}},
+    # in a 83 s rendered rollout + a 182 s update; 128 px and 5 envs are not measured. CMHM estimated from
+    # its pooled-map update (337 s) plus what the 200-cell map CNN adds to AV-WaN's (182 - 24.6 s) and
+    # its 103 s rendered rollout: 2,400 decisions in about 600 s.
+    waypoint_decisions_per_s={"avwan": {"table": 9.0, "render": 9.0}, "cmhm": {"table": 4.0, "render": 4.0}},
     expected_eval_steps_per_s=60.0,
 )
 
