@@ -146,7 +146,7 @@ class Protocol:
     expected_steps_per_s: float = 150.0
     table_speedup: float = 1.0  # how much faster a ``table_audio`` row trains (measured where set)
     waypoint_decisions_per_s: dict[str, dict[str, float]] = dataclasses.field(
-        default_factory=lambda: {a: {"table": 10.0, "render": 10.0} for a in ("avwan", "cmhm")})
+        default_factory=lambda: {a: {"table": 10.0, "render": 10.0} for a in TABLE1_AGENTS})
     expected_eval_steps_per_s: float = 300.0
     controls: tuple[str, ...] = CONTROLS
     table_audio: frozenset = frozenset()
