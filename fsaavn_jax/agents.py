@@ -208,6 +208,8 @@ def problems(config) -> list[tuple[str, str]]:
                              f"got --fusion {config.fusion} --encoder {config.encoder}"))
     if any(s.split("=")[0].strip() == "fusion" for s in config.sweep):
         out.append(("sweep", f"fusion: the {agent} agent has no fusion to sweep"))
+    if getattr(config, "precision", "f32") != "f32":
+        out.append(("precision", f"is for FSAAVN's network; the {agent} agent trains in f32, got {config.precision}"))
     if config.encoder_chunk:
         out.append(("encoder_chunk", f"is for FSAAVN's encoders; the {agent} agent trains without it, "
                                      f"got {config.encoder_chunk}"))

@@ -133,6 +133,9 @@ def _cross_problems(c) -> list[tuple[str, str]]:
     if c.vit_weights is not None and not _vit_encoders(c.encoder, c.modality):
         out.append(("vit_weights", f"needs a ViT encoder (--encoder vit-v, or vit), got --encoder {c.encoder} with "
                                    f"--modality {c.modality}"))
+    if getattr(c, "precision", "f32") != "f32" and c.encoder != "cnn":
+        out.append(("precision", f"{c.precision} covers the CNN encoders only (the ViT and capsule encoders run in "
+                                 f"f32), got --encoder {c.encoder}"))
     if c.seed + c.num_seeds - 1 > MAX_SEED:
         out.append(("num_seeds", f"seeds {c.seed}..{c.seed + c.num_seeds - 1} pass 2**31 - 1"))
     if c.preset == "tiny" and (c.scenes != "auto" or c.data_dir is not None):

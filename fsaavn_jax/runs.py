@@ -37,6 +37,7 @@ from fsaavn_jax.envs import AVNavEnv, EnvConfig, EnvParams
 from fsaavn_jax.envs.avnav import HEARINGS, MODALITIES
 from fsaavn_jax.models.fusion import FUSIONS
 from fsaavn_jax.models.policy import ENCODERS, ActorCritic
+from fsaavn_jax.models.precision import PRECISIONS
 from fsaavn_jax.ppo import FLAGS as PPO_FLAGS
 from fsaavn_jax.ppo import Hyperparams, PPOConfig, make_train, policy_config_for
 from fsaavn_jax.run_files import read_json
@@ -144,6 +145,9 @@ class TrainConfig:
                                      "initialises every ViT encoder: the visual one of --encoder vit-v, both of "
                                      "--encoder vit (the paper's pretrained ViT rows); default: trained from scratch")
     hidden_size: int | None = _field(None, "GRU and encoder width (paper: 512)")
+    precision: str = _field("f32", "the products of the CNN encoders and of the GRU input: f32, or bf16 (bf16 operands, "
+                            "f32 accumulation and results, f32 parameters and elementwise work; for accelerators with "
+                            "bf16 matrix units, slower on the CPUs measured: docs/benchmarks.md)", choices=PRECISIONS)
     p_move: float = _field(_ENV_DEFAULTS["p_move"], "probability that the target moves after a non-STOP action")
     distance_reward_scale: float | None = _field(None, "reward per metre of geodesic distance gained (the soundspaces "
                                                  "and cmhm rewards; unused by the paper reward); default: 1.0 "
@@ -241,7 +245,7 @@ def make_policy(env: AVNavEnv, config: TrainConfig, **overrides) -> ActorCritic:
     if config.agent != "fsaavn":
         return agents.make_network(config.agent, env, config.hidden_size)
     kw = dict(fusion=config.fusion, encoder=config.encoder, hidden_size=config.hidden_size,
-              vit_weights=config.vit_weights)
+              vit_weights=config.vit_weights, precision=config.precision)
     return ActorCritic(policy_config_for(env, **{**kw, **overrides}))
 
 

@@ -53,6 +53,7 @@ def test_agent_is_a_flag_with_help_and_a_bad_value_is_one_line(capsys, tmp_path)
     (["--agent", "avwan", "--encoder-chunk", "4"], "--encoder-chunk"),
     (["--agent", "avwan", "--sweep", "fusion=fsa,concat"], "--sweep"),
     (["--agent", "avwan", "--gm-pool", "3"], "--gm-pool"),
+    (["--agent", "cmhm", "--precision", "bf16"], "--precision"),
     (["--gm-pool", "2"], "--gm-pool"),  # FSAAVN has no map to pool
 ])
 def test_agent_cross_checks_are_one_line_before_anything_is_built(flags, flag, capsys, tmp_path):

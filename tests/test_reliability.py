@@ -88,6 +88,8 @@ BAD_VALUES = [
      "--vit-weights needs a ViT encoder (--encoder vit-v, or vit), got --encoder vit-v with --modality blind"),
     (["--vit-weights", "absent.npz", "--encoder", "vit"], "--vit-weights absent.npz: no such file (nothing is "
                                                           "downloaded"),
+    (["--precision", "fp16"], "argument --precision: invalid choice: 'fp16'"),
+    (["--precision", "bf16", "--encoder", "vit-v"], "--precision bf16 covers the CNN encoders only"),
     (["--sweep", "lr=-1,1e-3"], "--sweep lr=-1.0: lr must be positive, got -1.0"),
     (["--sweep", "hidden_size=1,2"], "--sweep 'hidden_size=1,2': hidden_size cannot vary inside one program"),
 ]

@@ -61,6 +61,8 @@ from fsaavn_jax.envs.avnav import MODALITIES  # the observation sets the env ser
 
 # What SoundSpaces' layer_init actually draws: kaiming_normal_(w, a=sqrt(2)) -> var = (2/3)/fan_in.
 from .initializers import soundspaces_kaiming
+from .precision import Dense, check_precision, matmul
+from .precision import conv as precision_conv
 
 CONV_IMPLS = ("auto", "native", "im2col")
 
@@ -156,7 +158,8 @@ def _patches(x: jax.Array, kernel: jax.Array, stride: int, space_to_depth: bool,
     return patches, kmat, (ho, wo)
 
 
-def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int, space_to_depth: bool = True) -> jax.Array:
+def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int, space_to_depth: bool = True,
+                precision: str = "f32") -> jax.Array:
     """VALID conv as patches @ kernel. x f32[N,H,W,C], kernel f32[k,k,C,F] -> f32[N,Ho,Wo,F].
 
     Plain form: k*k strided slices of x concatenated on channels, in (row offset, column offset,
@@ -169,10 +172,11 @@ def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int, space_to_depth: bo
     values and FLOPs, far fewer ops for XLA to compile.
     """
     patches, kmat, _ = _patches(x, kernel, stride, space_to_depth, channels_first=False)
-    return patches @ kmat
+    return matmul(patches, kmat, precision)
 
 
-def im2col_conv_cnhw(x: jax.Array, kernel: jax.Array, stride: int, space_to_depth: bool = True) -> jax.Array:
+def im2col_conv_cnhw(x: jax.Array, kernel: jax.Array, stride: int, space_to_depth: bool = True,
+                     precision: str = "f32") -> jax.Array:
     """:func:`im2col_conv` on channel-major activations: x f32[C,N,H,W] -> f32[F,N,Ho,Wo].
 
     The same patches and kernel matrix, built transposed: patches f32[k*k*C, N*Ho*Wo] with the
@@ -185,7 +189,7 @@ def im2col_conv_cnhw(x: jax.Array, kernel: jax.Array, stride: int, space_to_dept
     """
     patches, kmat, (ho, wo) = _patches(x, kernel, stride, space_to_depth, channels_first=True)
     f, n = kernel.shape[-1], x.shape[1]
-    y = kmat.T @ patches.reshape(kmat.shape[0], n * ho * wo)
+    y = matmul(kmat.T, patches.reshape(kmat.shape[0], n * ho * wo), precision)
     return y.reshape(f, n, ho, wo)
 
 
@@ -237,7 +241,7 @@ def next_blocks(ho: int, wo: int, next_kernel: int, next_stride: int) -> tuple[i
 
 
 def im2col_conv_to_phase(x: jax.Array, kernel: jax.Array, stride: int, out_phase: int,
-                         out_blocks: tuple[int, int]) -> jax.Array:
+                         out_blocks: tuple[int, int], precision: str = "f32") -> jax.Array:
     """VALID conv of channel-major x f32[C,N,H,W] by kernel f32[k,k,C,F] (HWIO), written in the
     folded layout f32[F*s2*s2, N, hb, wb] (s2 = ``out_phase``, (hb, wb) = ``out_blocks``): element
     [(f,p,q), n, u, v] is the conv output Y[f, n, s2*u+p, s2*v+q]; only output rows/columns below
@@ -269,11 +273,12 @@ def im2col_conv_to_phase(x: jax.Array, kernel: jax.Array, stride: int, out_phase
     parts = [xe[:, s * p: s * p + k, s * q: s * q + k] for p in range(s2) for q in range(s2)]
     patches = jnp.stack(parts, 3)  # f32[C, k, k, s2*s2, N, hb, wb]
     patches = patches.transpose(1, 2, 0, 3, 4, 5, 6).reshape(k * k * c, s2 * s2 * n * hb * wb)
-    y = kernel.reshape(k * k * c, f).T @ patches  # f32[F, s2*s2*N*hb*wb], columns (p, q, n, u, v)
+    y = matmul(kernel.reshape(k * k * c, f).T, patches, precision)  # f32[F, s2*s2*N*hb*wb], columns (p, q, n, u, v)
     return y.reshape(f * s2 * s2, n, hb, wb)
 
 
-def im2col_conv_from_phase(xb: jax.Array, kernel: jax.Array, stride: int, out_hw: tuple[int, int]) -> jax.Array:
+def im2col_conv_from_phase(xb: jax.Array, kernel: jax.Array, stride: int, out_hw: tuple[int, int],
+                           precision: str = "f32") -> jax.Array:
     """VALID conv of an input already folded by its stride s (xb f32[C*s*s, N, hb, wb], rows
     (c, p, q), as :func:`im2col_conv_to_phase` writes it), kernel f32[k,k,C,F] with s dividing k
     -> channel-major f32[F, N, ho, wo] (``out_hw``).
@@ -289,15 +294,15 @@ def im2col_conv_from_phase(xb: jax.Array, kernel: jax.Array, stride: int, out_hw
     kmat = kernel.reshape(kb, s, kb, s, c, f).transpose(0, 2, 4, 1, 3, 5).reshape(k * k * c, f)
     parts = [xb[:, :, a:a + ho, b:b + wo] for a in range(kb) for b in range(kb)]
     patches = jnp.concatenate(parts, 0) if len(parts) > 1 else parts[0]
-    y = kmat.T @ patches.reshape(k * k * c, n * ho * wo)
+    y = matmul(kmat.T, patches.reshape(k * k * c, n * ho * wo), precision)
     return y.reshape(f, n, ho, wo)
 
 
 def native_conv(x: jax.Array, kernel: jax.Array, stride: int,
-                dimension_numbers=("NHWC", "HWIO", "NHWC")) -> jax.Array:
+                dimension_numbers=("NHWC", "HWIO", "NHWC"), precision: str = "f32") -> jax.Array:
     """VALID conv with ``lax.conv_general_dilated``. x f32[N,H,W,C] -> f32[N,Ho,Wo,F] (or the
     layout ``dimension_numbers`` names)."""
-    return lax.conv_general_dilated(x, kernel, (stride, stride), "VALID", dimension_numbers=dimension_numbers)
+    return precision_conv(x, kernel, (stride, stride), dimension_numbers, precision)
 
 
 class Conv2D(nn.Module):
@@ -311,6 +316,9 @@ class Conv2D(nn.Module):
     with (hb, wb) = ``out_blocks`` (:func:`im2col_conv_to_phase`); ``in_phase`` says the input
     arrives folded by this conv's own stride, f32[C*s*s, N, H/s, W/s], and ``out_hw`` gives the
     output size (:func:`im2col_conv_from_phase`).
+
+    ``precision``: ``"f32"`` or ``"bf16"`` (its product with bf16 operands and f32 accumulation,
+    :mod:`fsaavn_jax.models.precision`), either implementation.
     """
 
     features: int
@@ -324,10 +332,12 @@ class Conv2D(nn.Module):
     out_phase: int = 1
     out_blocks: tuple[int, int] | None = None
     out_hw: tuple[int, int] | None = None
+    precision: str = "f32"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        k, s = self.kernel_size, self.stride
+        k, s, p = self.kernel_size, self.stride, self.precision
+        check_precision(p)
         cin = x.shape[0] if self.channels_first else x.shape[-1]
         if self.in_phase:
             cin //= s * s
@@ -340,18 +350,18 @@ class Conv2D(nn.Module):
             if self.in_phase and self.out_phase > 1:
                 raise NotImplementedError("a conv both reading and writing folded activations")
             if self.in_phase:
-                return im2col_conv_from_phase(x, kernel, s, self.out_hw) + bias[:, None, None, None]
-            y = im2col_conv_to_phase(x, kernel, s, self.out_phase, self.out_blocks)
+                return im2col_conv_from_phase(x, kernel, s, self.out_hw, p) + bias[:, None, None, None]
+            y = im2col_conv_to_phase(x, kernel, s, self.out_phase, self.out_blocks, p)
             return y + jnp.repeat(bias, self.out_phase ** 2)[:, None, None, None]  # rows (f, p, q)
         if self.channels_first:
             if im2col:
-                y = im2col_conv_cnhw(x, kernel, s)
+                y = im2col_conv_cnhw(x, kernel, s, precision=p)
             else:
-                y = native_conv(x, kernel, s, ("CNHW", "HWIO", "CNHW"))
+                y = native_conv(x, kernel, s, ("CNHW", "HWIO", "CNHW"), p)
             return y + bias[:, None, None, None]
         lead = x.shape[:-3]
         x = x.reshape((-1,) + x.shape[-3:])
-        y = im2col_conv(x, kernel, s) if im2col else native_conv(x, kernel, s)
+        y = im2col_conv(x, kernel, s, precision=p) if im2col else native_conv(x, kernel, s, precision=p)
         y = y + bias
         return y.reshape(lead + y.shape[1:])
 
@@ -375,6 +385,9 @@ class CNNEncoder(nn.Module):
     is then not in f32[C,B,H,W]; when the ``intermediates`` collection is mutable (Flax's
     ``capture_intermediates``, e.g. notebooks/features.ipynb) the encoder runs unchained, so
     captured conv outputs keep that layout. Same params and values either way.
+
+    ``precision`` (``"f32"`` | ``"bf16"``): the convs' and the linear layer's products
+    (:mod:`fsaavn_jax.models.precision`); same params either way.
     """
 
     kernels: tuple[int, ...] = (8, 4, 3)
@@ -384,6 +397,7 @@ class CNNEncoder(nn.Module):
     impl: str = "auto"
     channels_first: bool | None = None
     phase_chain: bool | None = None
+    precision: str = "f32"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -399,7 +413,7 @@ class CNNEncoder(nn.Module):
         folded = False  # whether x arrives folded by this layer's stride
         for i, (k, s, c) in enumerate(zip(self.kernels, self.strides, self.channels)):
             ho, wo = conv_output_dim(h, k, s), conv_output_dim(w, k, s)
-            kw = dict(impl=self.impl, channels_first=cf, name=f"conv{i}")
+            kw = dict(impl=self.impl, channels_first=cf, precision=self.precision, name=f"conv{i}")
             nxt = (self.kernels[i + 1], self.strides[i + 1]) if i + 1 < n else (None, None)
             if chain and not folded and phase_chainable(*nxt):
                 kw.update(out_phase=nxt[1], out_blocks=next_blocks(ho, wo, *nxt))
@@ -415,27 +429,25 @@ class CNNEncoder(nn.Module):
             x = jnp.swapaxes(x, 0, 1).reshape(x.shape[1], -1)
         else:
             x = jnp.moveaxis(x, -1, -3).reshape(x.shape[:-3] + (-1,))
-        x = nn.Dense(
-            self.out_features,
-            kernel_init=soundspaces_kaiming,
-            bias_init=nn.initializers.zeros,
-            name="linear",
-        )(x)
+        x = Dense(self.out_features, self.precision, kernel_init=soundspaces_kaiming,
+                  bias_init=nn.initializers.zeros, name="linear")(x)
         return nn.relu(x)
 
 
-def make_visual_cnn(height: int = 128, width: int = 128, impl: str = "auto", out_features: int = 512):
+def make_visual_cnn(height: int = 128, width: int = 128, impl: str = "auto", out_features: int = 512,
+                    precision: str = "f32"):
     """The SoundSpaces ``VisualCNN`` for an HxW image."""
     kernels, strides = visual_cnn_layers(height, width)
     cnn_output_hw(height, width, kernels, strides)
-    return CNNEncoder(kernels=kernels, strides=strides, out_features=out_features, impl=impl)
+    return CNNEncoder(kernels=kernels, strides=strides, out_features=out_features, impl=impl, precision=precision)
 
 
-def make_audio_cnn(height: int = 65, width: int = 69, impl: str = "auto", out_features: int = 512):
+def make_audio_cnn(height: int = 65, width: int = 69, impl: str = "auto", out_features: int = 512,
+                   precision: str = "f32"):
     """The SoundSpaces ``AudioCNN`` for an HxW spectrogram (65x69 Replica, 65x26 MP3D)."""
     kernels, strides = audio_cnn_layers(height, width)
     cnn_output_hw(height, width, kernels, strides)
-    return CNNEncoder(kernels=kernels, strides=strides, out_features=out_features, impl=impl)
+    return CNNEncoder(kernels=kernels, strides=strides, out_features=out_features, impl=impl, precision=precision)
 
 
 # ---------------------------------------------------------------------------------------------

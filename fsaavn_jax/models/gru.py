@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import flax.linen as nn
 
 from .initializers import orthogonal
+from .precision import matmul
 
 
 def _gates(gi_t, gh_t, h):
@@ -112,10 +113,16 @@ gru_recurrence.defvjp(_gru_fwd, _gru_bwd)
 
 
 class ScannedGRU(nn.Module):
-    """(carry f32[B,H], (x f32[T,B,D], done bool[T,B])) -> (carry f32[B,H], ys f32[T,B,H])."""
+    """(carry f32[B,H], (x f32[T,B,D], done bool[T,B])) -> (carry f32[B,H], ys f32[T,B,H]).
+
+    ``precision`` ``"bf16"`` runs the input projection ``x @ w_ih`` (all T*B steps in one product)
+    with bf16 operands and f32 accumulation (:mod:`fsaavn_jax.models.precision`); the recurrence
+    stays f32, as its rounding would compound over the steps.
+    """
 
     hidden_size: int = 512
     custom_vjp: bool = True  # False: let JAX differentiate the scan (the reference)
+    precision: str = "f32"
 
     @nn.compact
     def __call__(self, carry: jax.Array, xs: tuple[jax.Array, jax.Array]):
@@ -128,7 +135,7 @@ class ScannedGRU(nn.Module):
         b_ih = self.param("b_ih", nn.initializers.zeros, (3 * h_dim,))
         b_hh = self.param("b_hh", nn.initializers.zeros, (3 * h_dim,))
 
-        gi = x @ w_ih + b_ih  # f32[T,B,3H], all steps at once
+        gi = matmul(x, w_ih, self.precision) + b_ih  # f32[T,B,3H], all steps at once
         done = jnp.asarray(done).astype(bool)
         recurrence = gru_recurrence if self.custom_vjp else gru_recurrence_scan
         return recurrence(gi, done, carry.astype(gi.dtype), w_hh, b_hh)

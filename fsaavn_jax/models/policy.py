@@ -21,6 +21,8 @@ Configuration (:class:`PolicyConfig`, frozen and hashable so it can be a Flax mo
 * ``modality``: ``"depth"`` (default) | ``"rgb"`` | ``"rgbd"`` | ``"blind"`` (no visual encoder).
 * ``audio_shape``: (65, 69, 2) Replica or (65, 26, 2) MP3D (``env="replica"|"mp3d"`` in
   :func:`make_policy`).
+* ``precision``: ``"f32"`` (default) | ``"bf16"``: the CNN encoders' and the GRU input's products
+  with bf16 operands and f32 accumulation (:mod:`fsaavn_jax.models.precision`; CNN encoders only).
 
 Call convention (time-major, PureJaxRL style)::
 
@@ -60,6 +62,7 @@ from .encoders import (
 from .fusion import FUSIONS, FusionSwitch, fused_dim, make_fusion, switch_dim
 from .gru import ScannedGRU
 from .initializers import orthogonal
+from .precision import PRECISIONS
 from .vit import ViTEncoder, check_vit_weights_file, load_vit_npz
 
 ENCODERS = ("cnn", "vit-v", "vit", "capsule-v", "capsule")
@@ -80,6 +83,7 @@ class PolicyConfig:
     fsa_impl: str = "taylor"  # "taylor" (O(N), exact to f32) | "direct" (O(N^2) reference)
     vit_weights: str | None = None  # local ViT-Ti/16 .npz for every ViT encoder; never downloaded
     fusions: tuple[str, ...] = ()  # the branches of fusion "switch" (empty otherwise)
+    precision: str = "f32"  # "bf16": bf16 operands, f32 accumulation in the CNNs' and GRU input's products
 
     def __post_init__(self):
         object.__setattr__(self, "audio_shape", tuple(int(v) for v in self.audio_shape))
@@ -97,9 +101,13 @@ class PolicyConfig:
             ("modality", self.modality, MODALITIES),
             ("conv_impl", self.conv_impl, CONV_IMPLS),
             ("fsa_impl", self.fsa_impl, ("taylor", "direct")),
+            ("precision", self.precision, PRECISIONS),
         ):
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+        if self.precision != "f32" and self.encoder != "cnn":
+            raise ValueError(f"precision {self.precision!r} covers the CNN encoders only (the ViT and capsule "
+                             f"encoders run in f32), got encoder {self.encoder!r}")
         if self.vit_weights is not None and not self.vit_encoders:
             raise ValueError("vit_weights needs a ViT encoder (encoder 'vit-v' or 'vit'), got encoder "
                              f"{self.encoder!r} with modality {self.modality!r}")
@@ -140,13 +148,14 @@ class PolicyConfig:
     @property
     def name(self) -> str:
         fusion = f"switch({'|'.join(self.fusions)})" if self.switch else self.fusion
-        return f"{fusion}+{self.encoder}+{self.modality}+{self.audio_shape[0]}x{self.audio_shape[1]}"
+        bf16 = "" if self.precision == "f32" else f"+{self.precision}"
+        return f"{fusion}+{self.encoder}+{self.modality}+{self.audio_shape[0]}x{self.audio_shape[1]}{bf16}"
 
 
 def _make_encoder(kind: str, hw: tuple[int, int], audio: bool, cfg: PolicyConfig, normalize=False):
     if kind == "cnn":
         maker = make_audio_cnn if audio else make_visual_cnn
-        return maker(hw[0], hw[1], impl=cfg.conv_impl, out_features=cfg.hidden_size)
+        return maker(hw[0], hw[1], impl=cfg.conv_impl, out_features=cfg.hidden_size, precision=cfg.precision)
     if kind == "vit":
         return ViTEncoder(out_features=cfg.hidden_size, impl=cfg.conv_impl, normalize=normalize)
     if kind == "capsule":
@@ -170,7 +179,7 @@ class ActorCritic(nn.Module):
             self.fusion = FusionSwitch(cfg.fusions, cfg.fsa_impl)
         else:
             self.fusion = make_fusion(cfg.fusion, cfg.fsa_impl)
-        self.gru = ScannedGRU(cfg.hidden_size)
+        self.gru = ScannedGRU(cfg.hidden_size, precision=cfg.precision)
         self.actor = nn.Dense(
             cfg.num_actions, kernel_init=orthogonal(0.01),
             bias_init=nn.initializers.zeros,
