@@ -7,9 +7,9 @@ operands with f32 accumulation, forward + backward, interleaved call by call in 
 Each product is the one the im2col encoders run (models/encoders.py: ``kmat.T @ patches``, the
 patches f32[k*k*Cin, samples*Ho*Wo]) or the GRU's input product, with an elementwise producer in
 front of it (the patch-building fusion stands in) and a ReLU after it, so that XLA can fuse the
-bf16 converts into their neighbours as it would inside the network. bf16 is what an
-``--precision bf16`` option would do (issue 14, item 4: bf16 matmul operands, f32 accumulation and
-elementwise work): it is worth building only if these products get faster. Prints one JSON line per
+bf16 converts into their neighbours as it would inside the network. The bf16 product is the one
+``--precision bf16`` runs (``models.precision.matmul``: bf16 operands and f32 accumulation in the
+forward product and in both backward products, f32 gradients). Prints one JSON line per
 product (medians of ``--repeats`` interleaved calls, the f32/bf16 ratio, the largest gradient error
 relative to the f32 gradient's largest value) and the flags in force first.
 """
@@ -30,9 +30,9 @@ import time  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from jax import lax  # noqa: E402
 
 from fsaavn_jax.models.encoders import audio_cnn_layers, conv_output_dim, visual_cnn_layers  # noqa: E402
+from fsaavn_jax.models.precision import matmul  # noqa: E402
 
 
 def products(image_size: int, samples: int) -> list[tuple[str, int, int, int]]:
@@ -54,11 +54,7 @@ def products(image_size: int, samples: int) -> list[tuple[str, int, int, int]]:
 def timed_grad(k: int, f: int, bf16: bool):
     """jit(value_and_grad) of sum(relu(w.T @ tanh(x))^2) with the product in f32 or bf16 operands."""
     def loss(w, x):
-        p = jnp.tanh(x)
-        if bf16:
-            y = lax.dot(w.T.astype(jnp.bfloat16), p.astype(jnp.bfloat16), preferred_element_type=jnp.float32)
-        else:
-            y = w.T @ p
+        y = matmul(w.T, jnp.tanh(x), "bf16" if bf16 else "f32")
         return jnp.sum(jax.nn.relu(y) ** 2)
     return jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
 

@@ -230,6 +230,9 @@ def main():
     ap.add_argument("--phase-chain", nargs="+", choices=["on", "off"], default=["on"],
                     help="compare the CNN encoders' phase-major chaining on and off in the same run "
                          "(encoders.phase_chain_default; 'on' is the default code path)")
+    ap.add_argument("--precision", nargs="+", choices=["f32", "bf16"], default=["f32"],
+                    help="the network's products in f32 or bf16 (PolicyConfig.precision: bf16 operands, f32 "
+                         "accumulation); two are measured one after the other in the same run")
     ap.add_argument("--audio", nargs="+", choices=["render", "table"], default=["render"],
                     help="procedural audio sources; two of them are compared in the same run, their updates "
                          "interleaved (render: per-step TapBank render; table: precomputed spectrograms)")
@@ -282,8 +285,10 @@ def main():
         audio = sources[args.audio[0]]
     env = AVNavEnv(bank, EnvConfig(modality=args.modality, reward="soundspaces"))
     params = env.default_params.replace(audio=audio)
-    policy = ActorCritic(policy_config_for(env, fusion=args.fusion, hidden_size=args.hidden))
+    policies = {p: ActorCritic(policy_config_for(env, fusion=args.fusion, hidden_size=args.hidden, precision=p))
+                for p in args.precision}
     if len(args.audio) > 1:
+        policy = policies[args.precision[0]]
         peer_results = {}
         for n in args.envs:
             line = bench_audio_ab(args, env, {k: params.replace(audio=a) for k, a in sources.items()}, policy, n)
@@ -295,11 +300,11 @@ def main():
             print(json.dumps(line), flush=True)
         return
     peer_results = {}
-    for n, chunk0, chain in itertools.product(args.envs, args.encoder_chunk, args.phase_chain):
+    for n, chunk0, chain, prec in itertools.product(args.envs, args.encoder_chunk, args.phase_chain, args.precision):
         if jax.device_count() > 1 and n % jax.device_count():
             continue
         with phase_chain_default(chain == "on"):  # the encoders are traced inside
-            line = bench_one(args, env, params, policy, n, chunk0, chain, peer, peer_results)
+            line = bench_one(args, env, params, policies[prec], n, chunk0, chain, peer, peer_results)
         print(json.dumps(line), flush=True)
 
 
@@ -432,6 +437,7 @@ def bench_one(args, env, params, policy, n, chunk, chain, peer, peer_results):
         **({"notes": "; ".join(notes)} if notes else {}),
         "peak_rss_mb": round(peak_rss_mb()),
         "conv_impl": policy.config.conv_impl,
+        "precision": policy.config.precision,
         "backend": jax.default_backend(),
         "devices": jax.device_count(),
         "jax": jax.__version__,
