@@ -45,7 +45,9 @@ def read_curves(path: str) -> dict[int, dict[str, np.ndarray]]:
 
 
 def smooth(y: np.ndarray, window: int) -> np.ndarray:
-    """Centred rolling mean over ``window`` points, ignoring NaN (chunks with no finished episode)."""
+    """Centred rolling mean over ``window`` points, ignoring NaN (chunks with no finished episode);
+    a window longer than ``y`` is cut to its length (np.convolve's "same" would return the longer)."""
+    window = min(window, len(y))
     if window <= 1:
         return y
     ok = np.isfinite(y)
@@ -60,6 +62,7 @@ def plot(dirs, labels, out: str, window: int) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
 
     fig, axes = plt.subplots(2, len(METRICS), figsize=(4.2 * len(METRICS), 6.4), squeeze=False)
     for d, label in zip(dirs, labels):
@@ -79,6 +82,7 @@ def plot(dirs, labels, out: str, window: int) -> None:
     for j, m in enumerate(METRICS):
         axes[0, j].set_title(f"training {m}")
         axes[0, j].set_xlabel("env steps per seed")
+        axes[0, j].xaxis.set_major_formatter(EngFormatter(sep=""))  # 40k, 480k: no overlapping digits
         axes[1, j].set_xlabel("wall-clock of training (h)")
         for row in range(2):
             axes[row, j].grid(alpha=0.3)

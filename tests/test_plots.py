@@ -92,3 +92,30 @@ def test_evaluate_render_writes_a_picture_and_a_video_per_episode(tmp_path):
         frames = plots.read_gif(str(gif))
         assert frames.shape == (records[(0, e)]["num_actions"] + 1, 360, 1280, 3)
     assert not os.path.exists(out / "render" / "trial0_ep0002.png")
+
+
+def _plot_learning():
+    import importlib.util
+
+    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "plot_learning.py")
+    spec = importlib.util.spec_from_file_location("plot_learning", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_learning_curves_of_a_short_run(tmp_path):
+    """A run with fewer logged chunks than the smoothing window (a learning check's 10 rows at the
+    default window of 10) keeps its length; values are the centred means, NaN chunks skipped."""
+    pl = _plot_learning()
+    y = np.array([1.0, np.nan, 3.0, 5.0])
+    np.testing.assert_allclose(pl.smooth(y, 3), [1.0, 2.0, 4.0, 4.0])
+    # window 10 on 4 points: cut to 4, centred as np.convolve's "same" centres an even window
+    # (points i-2..i+1): {1}, {1, 3}, {1, 3, 5}, {3, 5}
+    np.testing.assert_allclose(pl.smooth(y, 10), [1.0, 2.0, 3.0, 4.0])
+    rows = ["seed,update,env_steps,wall_s,SRT,SPLT,R_mean"]
+    rows += [f"0,{u},{u * 512},{u * 50.0},{0.1 * u},{0.05 * u},{u - 1.0}" for u in range(1, 4)]
+    (tmp_path / "metrics.csv").write_text("\n".join(rows) + "\n")
+    out = tmp_path / "curves.png"
+    pl.plot([str(tmp_path)], ["run"], str(out), window=10)
+    assert Image.open(out).size[0] > 100
