@@ -1,14 +1,15 @@
 """Mixed precision for the network's large products: bf16 operands, f32 accumulation and results.
 
 ``--precision bf16`` (``PolicyConfig.precision``) runs the CNN encoders' convolutions and linear
-layers and the GRU's input projection, about nine tenths of the network's FLOPs
-(docs/benchmarks.md, "bf16 operands"), with both operands rounded to bfloat16, products
+layers and the GRU's input projection (of the paper network's multiply-adds per sample, about 85 %
+at 128 px and 70 % at 64 px with FSA, whose two 1024 x 1024 projections make most of the rest;
+over 90 % with Concat) with both operands rounded to bfloat16, products
 accumulated in float32 and the result in float32, in the forward pass *and* in both products of
 each backward pass. Everything else stays float32: the parameters (Adam updates them in f32),
 every elementwise operation, the GRU's recurrence (``h @ w_hh`` feeds 150 sequential steps, where
-rounding would compound), the fusion (its attention logits) and the heads. Where it pays: on
-accelerators with bf16 matrix units (docs/benchmarks.md measures it). On the CPUs measured here
-it was slower, so the default is ``f32``.
+rounding would compound), the fusion (its attention logits) and the heads. Where it should pay:
+accelerators with bf16 matrix units (not measured yet). On the CPUs measured (docs/benchmarks.md,
+"Session 13") these products ran at about half their f32 speed, so the default is ``f32``.
 
 Why a custom VJP: differentiated by JAX as written (``lax.dot(a.astype(bf16), b.astype(bf16),
 preferred_element_type=f32)``), the backward pass multiplies the f32 cotangent by the bf16
