@@ -55,13 +55,13 @@ def _bf16_product(kind: str, static: tuple = ()):
     op = {"dot": _dot, "conv": _conv}[kind]
     apply = lambda a, b, preferred: op(a, b, preferred, *static)  # noqa: E731
 
-    @jax.custom_vjp
-    def product(a, b):
-        return apply(a.astype(BF16), b.astype(BF16), jnp.float32)
-
     def fwd(a, b):
         a16, b16 = a.astype(BF16), b.astype(BF16)
         return apply(a16, b16, jnp.float32), (a16, b16)  # the residuals are bf16: half the memory
+
+    @jax.custom_vjp
+    def product(a, b):
+        return fwd(a, b)[0]
 
     def bwd(res, g):
         a16, b16 = res
