@@ -244,6 +244,11 @@ def main():
     ap.add_argument("--estimate-only", action="store_true",
                     help="compile each configuration and print XLA's memory estimate, without running it")
     args = ap.parse_args()
+    if len(args.audio) > 1:  # the audio A/B (bench_audio_ab) times one configuration of the rest
+        if len(args.precision) > 1:
+            ap.error("--precision: give one value with two --audio sources")
+        if args.phase_chain != ["on"] or args.encoder_chunk != [0]:
+            ap.error("--phase-chain / --encoder-chunk: the --audio A/B runs the default encoders (on, 0)")
     print(json.dumps(describe()), flush=True)
     peer = None
     if args.peer is None:
