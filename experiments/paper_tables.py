@@ -20,7 +20,9 @@ Sittings that end, and machines that do not keep ``--runs``: with ``--separate-s
 row is its own run, evaluated and stored as soon as it is trained (seed k starts from the same key
 as in the vmapped program), so a sitting that ends loses at most one seed's training and the next
 one trains only the seeds still missing; a partly stored row shows its seed count in the tables'
-n column. ``--hours H`` starts only what the protocol's measured rates say ends within H hours.
+n column. ``--hours H`` starts only what the protocol's measured rates say ends within H hours;
+a process pinned to one core (``taskset -c K``, below) plans with the protocol's one-core rates,
+as does ``--dry-run`` run under ``taskset``.
 
 One process per core: the cpu protocol's small operations use two cores less well than two
 processes use one each (``experiments/bench_cores.py``; docs/benchmarks.md), so on a 2-core
@@ -50,12 +52,13 @@ from fsaavn_jax.claims import claims_md
 from fsaavn_jax.results import eval_files, is_complete, row_dir, write_tables
 
 
-def plan(proto, rows, results_dir: str, separate_seeds: bool = False) -> list[str]:
+def plan(proto, rows, results_dir: str, separate_seeds: bool = False, one_core: bool = False) -> list[str]:
     """The dry-run lines: each row, whether it is done, its env steps and expected wall-clock."""
     lines, total_s = [], 0.0
     for r in rows:
         done = is_complete(results_dir, r, proto.seeds)
-        s = 0.0 if done else expected_s(proto, r, len(seeds_to_train(proto, r, results_dir, separate_seeds)))
+        s = 0.0 if done else expected_s(proto, r, len(seeds_to_train(proto, r, results_dir, separate_seeds)),
+                                        one_core)
         total_s += s
         lines.append(f"  {'done ' if done else 'to do'}  {r.key:<48} {r.label:<46} "
                      f"{'-' if r.random else f'{proto.seeds} x {proto.env_steps(r):,}'} "
@@ -67,9 +70,14 @@ def plan(proto, rows, results_dir: str, separate_seeds: bool = False) -> list[st
             *(f"  {env}: {' '.join(protocols.as_flags(f))}" for env, f in proto.per_env.items()),
             *(f"  {agent}: {' '.join(protocols.as_flags(f))}" for agent, f in proto.per_agent.items()),
             f"results: {results_dir}"]
-    tail = [f"expected wall-clock of what is to do: {total_s / 3600:.1f} h at {proto.expected_steps_per_s:.0f} "
-            f"(x {proto.table_speedup:g} on audio tables) "
-            f"training env-steps/s, waypoint decisions/s "
+    if one_core and proto.one_core_steps_per_s:
+        rates = (f"{' / '.join(f'{v:g}' for v in proto.one_core_steps_per_s.values())} "
+                 f"({' / '.join(proto.one_core_steps_per_s)}) training env-steps/s of a process on one core; "
+                 "one such process per core shares the rows")
+    else:
+        rates = (f"{proto.expected_steps_per_s:.0f} (x {proto.table_speedup:g} on audio tables) "
+                 "training env-steps/s")
+    tail = [f"expected wall-clock of what is to do: {total_s / 3600:.1f} h at {rates}, waypoint decisions/s "
             + ", ".join(f"{agent} {' / '.join(f'{v:g}' for v in r.values())} ({' / '.join(r)})"
                         for agent, r in proto.waypoint_decisions_per_s.items())
             + ", "
@@ -78,12 +86,19 @@ def plan(proto, rows, results_dir: str, separate_seeds: bool = False) -> list[st
     return head + lines + tail
 
 
-def expected_s(proto, row, seeds: int) -> float:
+def one_core_process() -> bool:
+    """Whether this process may run on one CPU only (``taskset -c K``), the cpu protocol's
+    one-process-per-core way: its rates are then ``Protocol.one_core_steps_per_s``."""
+    return hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) == 1
+
+
+def expected_s(proto, row, seeds: int, one_core: bool = False) -> float:
     """Expected wall-clock (s) to train and evaluate ``seeds`` seeds of ``row`` (the random policy:
-    its evaluation), from the protocol's measured rates."""
+    its evaluation), from the protocol's measured rates (``one_core``: those of a process pinned
+    to one core)."""
     eval_steps = proto.episodes * proto.trials * (1 if row.random else seeds) * proto.train_config(row).get(
         "max_episode_steps", 500) * 0.5  # episodes end at STOP or the limit; half the limit as an estimate
-    train = 0.0 if row.random else proto.env_steps(row) * seeds / proto.steps_per_s(row)
+    train = 0.0 if row.random else proto.env_steps(row) * seeds / proto.steps_per_s(row, one_core)
     return train + eval_steps / proto.expected_eval_steps_per_s
 
 
@@ -248,7 +263,7 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
     else:
         parts = [("all", row.key, cfg, list(range(len(seeds))), proto.trials, len(seeds))]
     for part, name, part_cfg, seed_indices, trials, trained_seeds in parts:
-        expected = expected_s(proto, row, trained_seeds)
+        expected = expected_s(proto, row, trained_seeds, one_core_process())
         if deadline is not None and time.perf_counter() + expected > deadline:
             what = "" if part == "all" else f" for seed {part}"
             print(f"row {row.key}: expected to take {expected / 3600:.1f} h{what}, past --hours: not started",
@@ -330,7 +345,7 @@ def main(argv=None) -> int:
             ap.error(f"--rows: {', '.join(unknown)} not among the rows of {', '.join(tables)} (see --dry-run)")
         rows = [r for r in rows if r.key in set(args.rows)]
     if args.dry_run:
-        print("\n".join(plan(proto, rows, results_dir, args.separate_seeds)))
+        print("\n".join(plan(proto, rows, results_dir, args.separate_seeds, one_core_process())))
         return 0
     if args.hours is not None and args.hours <= 0:
         ap.error(f"--hours: must be positive, got {args.hours:g}")

@@ -126,6 +126,11 @@ class Protocol:
         ``--dry-run`` turns into wall-clock; where it was measured is in docs/results.md.
       expected_eval_steps_per_s: the same for evaluation.
       table_speedup: the factor by which a row trained on audio tables beats ``expected_steps_per_s``.
+      one_core_steps_per_s: audio source -> the training rate of a step agent's seed in a process
+        pinned to one core (``taskset -c K``) while another process trains on the other core, the
+        cpu protocol's way of using a 2-core machine; empty: the whole-machine rates are used
+        whatever the process's affinity. The render scales better over two cores than the small
+        operations of the update do, so this is not a fixed fraction of the whole machine's rate.
       waypoint_decisions_per_s: waypoint agent -> audio source -> the training rate of its rows,
         in decisions/s (their ``env_steps`` are decisions).
       controls: which of ``CONTROLS`` the controls table has.
@@ -145,6 +150,7 @@ class Protocol:
     per_agent: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
     expected_steps_per_s: float = 150.0
     table_speedup: float = 1.0  # how much faster a ``table_audio`` row trains (measured where set)
+    one_core_steps_per_s: dict[str, float] = dataclasses.field(default_factory=dict)
     waypoint_decisions_per_s: dict[str, dict[str, float]] = dataclasses.field(
         default_factory=lambda: {a: {"table": 10.0, "render": 10.0} for a in TABLE1_AGENTS})
     expected_eval_steps_per_s: float = 300.0
@@ -180,10 +186,13 @@ class Protocol:
         return {**self.train, **self.per_env.get(row.env, {}), **self.per_agent.get(row.agent, {}),
                 **row.train_flags(), "num_seeds": self.seeds}
 
-    def steps_per_s(self, row: Row) -> float:
-        """The training rate ``--dry-run`` expects for ``row`` (decisions/s for a waypoint agent)."""
-        if row.waypoint:
+    def steps_per_s(self, row: Row, one_core: bool = False) -> float:
+        """The training rate ``--dry-run`` expects for ``row`` (decisions/s for a waypoint agent);
+        ``one_core``: in a process pinned to one core, where ``one_core_steps_per_s`` has a rate."""
+        if row.waypoint:  # measured on one core beside another training process: used for both
             return self.waypoint_decisions_per_s[row.agent][row.audio]
+        if one_core and row.audio in self.one_core_steps_per_s:
+            return self.one_core_steps_per_s[row.audio]
         return self.expected_steps_per_s * (self.table_speedup if row.audio == "table" else 1.0)
 
     def env_steps(self, row: Row) -> int:
@@ -270,6 +279,11 @@ _CPU = Protocol(
     # machine 268 env-steps/s (1.53x the 175 above), the FSA seeds on a shared one 200-217. A single paired
     # update measured 2.01x (docs/benchmarks.md, session 6), which made --hours start seeds too late.
     table_speedup=1.5,
+    # One process per core, the other core training too (results.md, sessions 12-14): FSA seeds on float16
+    # tables trained 480k steps in 1,992-2,948 s (163-241/s, fsa4/fsa8/fsa-cat; 200 the typical low end);
+    # rendered (the unheard column) 84-96/s, 86 beside the test suite. Half the whole machine's 175 for the
+    # render, four fifths of its table rate: --hours with taskset otherwise started seeds that ran past it.
+    one_core_steps_per_s={"table": 200.0, "render": 85.0},
     # AV-WaN on the pooled map, one core, the other training: its Table 1 seeds trained 120k decisions
     # in 1,309-1,345 s on tables (89-92/s; bench_waypoint's parts, docs/baselines.md, gave 74); rendered,
     # the rollout's 150 decisions take 150 x 0.67 s (not trained yet; estimated from the parts).

@@ -93,6 +93,11 @@ def test_tables_share_rows_and_the_cpu_protocol_covers_the_issue():
     assert p.train["table_dtype"] == "float16"
     table_row = next(r for r in p.rows("table1") if r.audio == "table")
     assert p.steps_per_s(table_row) == p.table_speedup * p.steps_per_s(p.rows("controls")[0]) > p.expected_steps_per_s
+    # A process pinned to one core gets the measured one-core rates, not half the machine's.
+    render_row = next(r for r in p.rows("table1") if r.split == "unheard" and not r.waypoint)
+    assert p.steps_per_s(render_row, one_core=True) == p.one_core_steps_per_s["render"] < p.steps_per_s(render_row)
+    assert p.steps_per_s(table_row, one_core=True) == p.one_core_steps_per_s["table"] < p.steps_per_s(table_row)
+    assert protocols.get("smoke").steps_per_s(render_row, one_core=True) == protocols.get("smoke").expected_steps_per_s
     # A waypoint row's rate is in decisions/s, per audio source, and its maps are pooled 2 x 2.
     avwan = [r for r in p.rows("table1") if r.agent == "avwan"]
     assert {r.audio: p.steps_per_s(r) for r in avwan} == p.waypoint_decisions_per_s["avwan"]
@@ -227,3 +232,9 @@ def test_smoke_protocol_trains_evaluates_tabulates_and_skips_what_is_done(tmp_pa
     assert paper_tables.main(["--protocol", "cpu", "--dry-run", "--results", results]) == 0
     out = capsys.readouterr().out
     assert "expected wall-clock" in out and "replica-telephone-fsa-cnn-depth" in out
+    # The one-core plan (the cpu protocol's one process per core) is the same rows at the one-core rates.
+    cpu = protocols.get("cpu")
+    unheard = next(r for r in cpu.rows("table1") if r.key == "replica-unheard-fsa-cnn-depth")
+    assert paper_tables.expected_s(cpu, unheard, 1, one_core=True) > paper_tables.expected_s(cpu, unheard, 1)
+    plans = {c: "\n".join(paper_tables.plan(cpu, cpu.rows("table1"), results, one_core=c)) for c in (False, True)}
+    assert "of a process on one core" in plans[True] and "of a process on one core" not in plans[False]
