@@ -129,8 +129,8 @@ class Protocol:
       one_core_steps_per_s: audio source -> the training rate of a step agent's seed in a process
         pinned to one core (``taskset -c K``) while another process trains on the other core, the
         cpu protocol's way of using a 2-core machine; empty: the whole-machine rates are used
-        whatever the process's affinity. The render scales better over two cores than the small
-        operations of the update do, so this is not a fixed fraction of the whole machine's rate.
+        whatever the process's affinity. Measured per audio source, not derived from the
+        whole-machine rate: the two differ by CPU and by source (docs/results.md).
       waypoint_decisions_per_s: waypoint agent -> audio source -> the training rate of its rows,
         in decisions/s (their ``env_steps`` are decisions).
       controls: which of ``CONTROLS`` the controls table has.
@@ -279,10 +279,10 @@ _CPU = Protocol(
     # machine 268 env-steps/s (1.53x the 175 above), the FSA seeds on a shared one 200-217. A single paired
     # update measured 2.01x (docs/benchmarks.md, session 6), which made --hours start seeds too late.
     table_speedup=1.5,
-    # One process per core, the other core training too (results.md, sessions 12-14): FSA seeds on float16
-    # tables trained 480k steps in 1,992-2,948 s (163-241/s, fsa4/fsa8/fsa-cat; 200 the typical low end);
-    # rendered (the unheard column) 84-96/s, 86 beside the test suite. Half the whole machine's 175 for the
-    # render, four fifths of its table rate: --hours with taskset otherwise started seeds that ran past it.
+    # One process per core, the other core training too (results.md, sessions 12-14, AMD EPYC): FSA seeds on
+    # float16 tables trained 480k steps in 1,992-2,948 s (163-241/s; 200 the typical low end), rendered (the
+    # unheard column) at 84-96/s. The 175 above is an Intel Xeon's one process on both cores; on the EPYC
+    # that gives 120.5 rendered (session 14). Before these, --hours with taskset started seeds that ran past it.
     one_core_steps_per_s={"table": 200.0, "render": 85.0},
     # AV-WaN on the pooled map, one core, the other training: its Table 1 seeds trained 120k decisions
     # in 1,309-1,345 s on tables (89-92/s; bench_waypoint's parts, docs/baselines.md, gave 74); rendered,
