@@ -92,14 +92,27 @@ def one_core_process() -> bool:
     return hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) == 1
 
 
-def expected_s(proto, row, seeds: int, one_core: bool = False) -> float:
+def expected_s(proto, row, seeds: int, one_core: bool = False, trained_fraction: float = 0.0) -> float:
     """Expected wall-clock (s) to train and evaluate ``seeds`` seeds of ``row`` (the random policy:
     its evaluation), from the protocol's measured rates (``one_core``: those of a process pinned
-    to one core)."""
+    to one core); ``trained_fraction`` of the training is already in a checkpoint."""
     eval_steps = proto.episodes * proto.trials * (1 if row.random else seeds) * proto.train_config(row).get(
         "max_episode_steps", 500) * 0.5  # episodes end at STOP or the limit; half the limit as an estimate
     train = 0.0 if row.random else proto.env_steps(row) * seeds / proto.steps_per_s(row, one_core)
-    return train + eval_steps / proto.expected_eval_steps_per_s
+    return train * (1.0 - trained_fraction) + eval_steps / proto.expected_eval_steps_per_s
+
+
+def trained_fraction(proto, row, run_path: str) -> float:
+    """The part of ``row``'s training that the newest checkpoint in ``run_path`` holds (0 with none):
+    a seed resumed at update 182 of 200 is planned for its last 18 updates, not for a whole seed."""
+    if row.random or not os.path.isdir(os.path.join(run_path, "checkpoints")):
+        return 0.0
+    from fsaavn_jax.checkpoint import Checkpointer
+
+    cfg = proto.train_config(row)
+    updates = proto.env_steps(row) // (cfg["num_envs"] * cfg["num_steps"])
+    latest = Checkpointer(run_path, create=False).latest() or 0
+    return min(1.0, latest / updates) if updates else 0.0
 
 
 def seeds_to_train(proto, row, results_dir: str, separate_seeds: bool) -> list[int]:
@@ -263,7 +276,8 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
     else:
         parts = [("all", row.key, cfg, list(range(len(seeds))), proto.trials, len(seeds))]
     for part, name, part_cfg, seed_indices, trials, trained_seeds in parts:
-        expected = expected_s(proto, row, trained_seeds, one_core_process())
+        expected = expected_s(proto, row, trained_seeds, one_core_process(),
+                              trained_fraction(proto, row, os.path.join(runs_dir, name)))
         if deadline is not None and time.perf_counter() + expected > deadline:
             what = "" if part == "all" else f" for seed {part}"
             print(f"row {row.key}: expected to take {expected / 3600:.1f} h{what}, past --hours: not started",

@@ -238,3 +238,26 @@ def test_smoke_protocol_trains_evaluates_tabulates_and_skips_what_is_done(tmp_pa
     assert paper_tables.expected_s(cpu, unheard, 1, one_core=True) > paper_tables.expected_s(cpu, unheard, 1)
     plans = {c: "\n".join(paper_tables.plan(cpu, cpu.rows("table1"), results, one_core=c)) for c in (False, True)}
     assert "of a process on one core" in plans[True] and "of a process on one core" not in plans[False]
+
+
+def test_a_resumed_seed_is_planned_for_the_training_it_has_left(tmp_path):
+    """--hours plans a seed whose run holds a checkpoint of update k for its remaining updates."""
+    import importlib.util
+
+    from fsaavn_jax.checkpoint import Checkpointer
+
+    spec = importlib.util.spec_from_file_location(
+        "paper_tables", os.path.join(os.path.dirname(__file__), "..", "experiments", "paper_tables.py"))
+    paper_tables = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(paper_tables)
+    cpu = protocols.get("cpu")
+    row = next(r for r in cpu.rows("table1") if r.key == "replica-unheard-fsa-cnn-depth")
+    run = str(tmp_path / "run")
+    assert paper_tables.trained_fraction(cpu, row, run) == 0.0  # no run yet
+    ck = Checkpointer(run)
+    ck.save(50, {"x": np.zeros(2, np.float32)})
+    ck.close()
+    assert paper_tables.trained_fraction(cpu, row, run) == 50 / 200  # 480k steps of 16 x 150
+    full, eval_only = paper_tables.expected_s(cpu, row, 1), paper_tables.expected_s(cpu, row, 1, trained_fraction=1.0)
+    assert paper_tables.expected_s(cpu, row, 1, trained_fraction=0.25) - eval_only == pytest.approx(
+        0.75 * (full - eval_only))
