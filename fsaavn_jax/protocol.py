@@ -272,8 +272,11 @@ _CPU = Protocol(
     # 20x the step agents' per-sample work (docs/baselines.md has the measured cost).
     per_agent=waypoint_schedule(total_steps=CPU_STEPS_PER_SEED // WAYPOINT_UPDATE_FRACTION, gm_pool=2),
     seeds=3, episodes=200, trials=1, envs=("replica",),
+    # The controls on both of Table 1's columns: on Multiple unheard only they show whether the agent uses
+    # sounds it never heard (session 14: its FSA and Concat seeds reached 0.17-0.25 test SRT, against
+    # 0.76-0.85 on Telephone); their FSAAVN row is Table 1's unheard one, trained once.
     splits={"table1": ("telephone", "unheard"), "table2": ("telephone",), "table3": ("telephone",),
-            "controls": ("telephone",)},
+            "controls": ("telephone", "unheard")},
     expected_steps_per_s=175.0,  # the probe's first minutes, machine to itself: 177-187 (docs/results.md, "The probe")
     # Whole training runs on float16 tables, session 8 (docs/results.md): the Concat seed on a mostly idle
     # machine 268 env-steps/s (1.53x the 175 above), the FSA seeds on a shared one 200-217. A single paired

@@ -90,6 +90,9 @@ def test_tables_share_rows_and_the_cpu_protocol_covers_the_issue():
     assert all(r.audio == "render" for r in p.rows("table1") if r.split == "unheard")
     assert all(r.audio == "render" for r in p.rows("controls"))
     assert "replica-telephone-fsa-cnn-depth" in {r.key for r in p.rows("controls")}
+    # The unheard controls share Table 1's unheard FSAAVN row (one training for both tables).
+    assert "replica-unheard-fsa-cnn-depth" in {r.key for r in p.rows("controls")} & {r.key for r in p.rows("table1")}
+    assert {r.split for r in p.rows("controls")} == {"telephone", "unheard"}
     assert p.train["table_dtype"] == "float16"
     table_row = next(r for r in p.rows("table1") if r.audio == "table")
     assert p.steps_per_s(table_row) == p.table_speedup * p.steps_per_s(p.rows("controls")[0]) > p.expected_steps_per_s
