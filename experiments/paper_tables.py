@@ -373,7 +373,10 @@ def main(argv=None) -> int:
             run_row(proto, r, results_dir, runs_dir, progress=not args.no_progress,
                     separate_seeds=args.separate_seeds, deadline=deadline)
         print(f"{len(rows)} rows in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    print(write_tables(proto, tables, results_dir, claims_md(proto, tables, results_dir)))
+    # tables.md always holds every table of the protocol: a sitting that trains only Table 1 must
+    # not drop the controls (or Tables 2-3) that earlier sittings stored.
+    every = [t for t in protocols.TABLES if proto.splits.get(t)]
+    print(write_tables(proto, every, results_dir, claims_md(proto, every, results_dir)))
     return 0
 
 

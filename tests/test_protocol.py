@@ -232,6 +232,12 @@ def test_smoke_protocol_trains_evaluates_tabulates_and_skips_what_is_done(tmp_pa
     assert sorted({r["seed"] for r in curves}) == ["0", "1"] and len(curves) == len(rows) - 1
     walls = json.load(open(os.path.join(results, trained.key, "row.json")))["walls"]
     assert set(walls) == {"all", "1"}
+    # tables.md holds every table of the protocol whatever --tables trained (here: none of the cpu
+    # protocol's rows are stored, the tables are there, empty).
+    assert paper_tables.main(["--protocol", "cpu", "--tables", "table1", "--tables-only", "--results", results]) == 0
+    cpu_md = open(os.path.join(results, "tables.md")).read()
+    assert all(protocols.TABLE_TITLES[t] in cpu_md for t in protocols.TABLES)
+    capsys.readouterr()
     assert paper_tables.main(["--protocol", "cpu", "--dry-run", "--results", results]) == 0
     out = capsys.readouterr().out
     assert "expected wall-clock" in out and "replica-telephone-fsa-cnn-depth" in out
