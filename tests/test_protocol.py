@@ -144,9 +144,10 @@ def test_table_cells_from_stored_evaluations(tmp_path):
     text = table_md(p, "controls", str(tmp_path))
     h = 4.302653 * 0.1 / math.sqrt(3)
     fsa_line = next(line for line in text.splitlines() if line.startswith("| FSAAVN (FSA), depth |"))
-    assert f"0.400 ± {h:.3f}" in fsa_line and fsa_line.endswith("| 3 |")
+    # n per column (Telephone / Multiple unheard): the unheard column has no seed stored here
+    assert f"0.400 ± {h:.3f}" in fsa_line and fsa_line.endswith("| 3/0 |")
     blind_line = next(line for line in text.splitlines() if "blind" in line)
-    assert blind_line.endswith("| 0 |") and "–" in blind_line  # not run yet
+    assert blind_line.endswith("| 0/0 |") and "–" in blind_line  # not run yet
     (d / "eval-s3.json").write_text("{not json")
     with pytest.raises(ValueError, match="eval-s3.json is not valid JSON"):
         row_values(str(tmp_path), row)
