@@ -399,7 +399,9 @@ def test_results_tables_have_dspl_where_present_and_a_dash_for_older_files(tmp_p
     controls_all = old.split("**Controls")[-1]
     assert "Replica Telephone DSPL" in controls_all  # ... but the columns of the all-metric table,
     rnd_line = next(line for line in controls_all.splitlines() if line.startswith("| uniform random policy"))
-    assert rnd_line.endswith("| – | – | 2 |")  # with dashes for the files without them (n: 2 trials)
+    cells = [c.strip() for c in rnd_line.split("|")[1:-1]]  # row, 10 Telephone metrics, 10 unheard, n
+    assert cells[9:11] == ["–", "–"] and cells[1] == "0.000 ± 0.000"  # dashes for the files without them
+    assert cells[-1] == "2/0"  # n: 2 trials on Telephone, nothing stored on unheard
     # Seeds with DSPL 0.2, 0.25, 0.3 and DSNA 0.1, 0.1, 0.1: mean 0.25, s = 0.05, h = t(0.975, 2) 0.05/sqrt(3).
     for seed, (dspl, dsna) in enumerate([(0.2, 0.1), (0.25, 0.1), (0.3, 0.1)]):
         _stored_eval(tmp_path / fsa.key / f"eval-s{seed}.json", {**paper, "DSPL": dspl, "DSNA": dsna})
