@@ -111,7 +111,11 @@ def trained_fraction(proto, row, run_path: str) -> float:
 
     cfg = proto.train_config(row)
     updates = proto.env_steps(row) // (cfg["num_envs"] * cfg["num_steps"])
-    latest = Checkpointer(run_path, create=False).latest() or 0
+    ck = Checkpointer(run_path, create=False)
+    try:
+        latest = ck.latest() or 0
+    finally:
+        ck.close()
     return min(1.0, latest / updates) if updates else 0.0
 
 
