@@ -349,7 +349,8 @@ def main(argv=None) -> int:
                     "end after it, from the protocol's measured rates")
     args = ap.parse_args(argv)
     proto = protocols.get(args.protocol)
-    tables = args.tables or [t for t in protocols.TABLES if proto.splits.get(t)]
+    every = [t for t in protocols.TABLES if proto.splits.get(t)]  # the protocol's tables, all of tables.md
+    tables = args.tables or every
     missing = [t for t in tables if not proto.splits.get(t)]
     if missing:
         ap.error(f"--tables: the {proto.name} protocol has no columns for {', '.join(missing)}")
@@ -379,7 +380,6 @@ def main(argv=None) -> int:
         print(f"{len(rows)} rows in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     # tables.md always holds every table of the protocol: a sitting that trains only Table 1 must
     # not drop the controls (or Tables 2-3) that earlier sittings stored.
-    every = [t for t in protocols.TABLES if proto.splits.get(t)]
     print(write_tables(proto, every, results_dir, claims_md(proto, every, results_dir)))
     return 0
 
