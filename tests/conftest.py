@@ -16,3 +16,24 @@ def _scene_and_compile_caches_in_tmp(tmp_path_factory):
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     yield
     mp.undo()
+
+
+@pytest.fixture(scope="session")
+def experiment():
+    """``experiment("paper_tables")``: a script of ``experiments/`` loaded as a module (the folder is
+    not a package, and putting it on ``sys.path`` would leak into every other test)."""
+    import importlib.util
+    import os
+
+    folder = os.path.join(os.path.dirname(__file__), os.pardir, "experiments")
+    loaded = {}
+
+    def load(name: str):
+        if name not in loaded:
+            spec = importlib.util.spec_from_file_location(name, os.path.join(folder, f"{name}.py"))
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+            loaded[name] = module
+        return loaded[name]
+
+    return load

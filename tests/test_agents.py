@@ -214,24 +214,13 @@ def test_smoke_preset_trains_checkpoints_and_evaluates(agent, actions, tmp_path)
     assert written["metrics"]["NAT"]["mean"] == pytest.approx(nat.mean())
 
 
-def _learning_check():
-    """experiments/learning_check.py as a module (experiments/ is not a package)."""
-    import importlib.util
-
-    path = os.path.join(os.path.dirname(__file__), os.pardir, "experiments", "learning_check.py")
-    spec = importlib.util.spec_from_file_location("learning_check", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("agent", ["avwan", "cmhm"])
-def test_tiny_room_learning_check(agent, tmp_path):
+def test_tiny_room_learning_check(agent, tmp_path, experiment):
     """``python experiments/learning_check.py --agent AGENT``: the tiny preset's 160 updates beat the
     agent's own uniform random policy on the same 100 tiny-room episodes by learning_check's margins
     (return gain >= 1.0, DTGT <= 0.5 x random's)."""
-    lc = _learning_check()
+    lc = experiment("learning_check")
     res = lc.check(lc.parse(["--agent", agent, "--out", str(tmp_path)]))
     figures = {k: (res["trained"][k]["mean"], res["random"][k]["mean"]) for k in ("SRT", "R_mean", "DTGT", "NAT")}
     assert res["gain"] >= 1.0 and res["dtgt_ratio"] <= 0.5, figures

@@ -4,7 +4,6 @@ computations written from Eq. 1 and the definitions; and experiments/attention_u
 import dataclasses
 import json
 import os
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -146,7 +145,6 @@ def test_policy_uniformity_picks_the_fusion_and_refuses_what_has_no_attention():
 
 
 # ------------------------------------------------------------------------ the experiments script
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
 
 
 def _untrained_run(config) -> str:
@@ -167,8 +165,8 @@ def _untrained_run(config) -> str:
 
 
 @pytest.mark.slow  # builds an env, a trainer and rollouts for each reading: about a minute on 2 cores
-def test_script_at_init_and_on_a_run(tmp_path):
-    import attention_uniformity as script
+def test_script_at_init_and_on_a_run(tmp_path, experiment):
+    script = experiment("attention_uniformity")
     from fsaavn_jax.runs import TrainConfig, resolve
 
     out = tmp_path / "init.json"

@@ -2,7 +2,6 @@
 
 import json
 import math
-import os
 
 import pytest
 from scipy import stats
@@ -118,16 +117,11 @@ def test_depth_claim_compares_modalities_within_each_fusion(tmp_path):
         assert {r.fusion for r in j.missing} == {j.claimed.fusion}
 
 
-def test_plot_table_draws_the_stored_rows_and_refuses_an_empty_column(tmp_path):
-    import importlib.util
-
+def test_plot_table_draws_the_stored_rows_and_refuses_an_empty_column(tmp_path, experiment):
     import numpy as np
     from PIL import Image
 
-    spec = importlib.util.spec_from_file_location(
-        "plot_table", os.path.join(os.path.dirname(__file__), "..", "experiments", "plot_table.py"))
-    plot_table = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(plot_table)
+    plot_table = experiment("plot_table")
     p = protocols.get("cpu")
     tel = [r for r in p.rows("table1") if r.split == "telephone"]
     _store(tmp_path, tel[0], [0.70, 0.76, 0.80])

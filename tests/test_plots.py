@@ -94,20 +94,10 @@ def test_evaluate_render_writes_a_picture_and_a_video_per_episode(tmp_path):
     assert not os.path.exists(out / "render" / "trial0_ep0002.png")
 
 
-def _plot_learning():
-    import importlib.util
-
-    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "plot_learning.py")
-    spec = importlib.util.spec_from_file_location("plot_learning", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_learning_curves_of_a_short_run(tmp_path):
+def test_learning_curves_of_a_short_run(tmp_path, experiment):
     """A run with fewer logged chunks than the smoothing window (a learning check's 10 rows at the
     default window of 10) keeps its length; values are the centred means, NaN chunks skipped."""
-    pl = _plot_learning()
+    pl = experiment("plot_learning")
     y = np.array([1.0, np.nan, 3.0, 5.0])
     np.testing.assert_allclose(pl.smooth(y, 3), [1.0, 2.0, 4.0, 4.0])
     # window 10 on 4 points: cut to 4, centred as np.convolve's "same" centres an even window

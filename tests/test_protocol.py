@@ -173,22 +173,11 @@ def test_uniform_policy_run_has_exactly_uniform_actions(tmp_path):
         write_uniform_policy_run(run_dir, TrainConfig(preset="tiny", num_updates=1))
 
 
-def _paper_tables():
-    """experiments/paper_tables.py as a module (experiments/ is not a package)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(
-        "paper_tables", os.path.join(os.path.dirname(__file__), "..", "experiments", "paper_tables.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_smoke_protocol_trains_evaluates_tabulates_and_skips_what_is_done(tmp_path, capsys):
+def test_smoke_protocol_trains_evaluates_tabulates_and_skips_what_is_done(tmp_path, capsys, experiment):
     """The whole pipeline of experiments/paper_tables.py on the smoke protocol: train (2 seeds,
     vmapped), evaluate every seed on the test scenes, store the small results, write tables.md; a
     second call finds every row complete and trains nothing."""
-    paper_tables = _paper_tables()
+    paper_tables = experiment("paper_tables")
     runs, results = str(tmp_path / "runs"), str(tmp_path / "results")
     argv = ["--protocol", "smoke", "--runs", runs, "--results", results, "--no-progress"]
     assert paper_tables.main(argv) == 0
@@ -256,11 +245,11 @@ def test_smoke_protocol_trains_evaluates_tabulates_and_skips_what_is_done(tmp_pa
     assert "of a process on one core" in plans[True] and "of a process on one core" not in plans[False]
 
 
-def test_a_resumed_seed_is_planned_for_the_training_it_has_left(tmp_path):
+def test_a_resumed_seed_is_planned_for_the_training_it_has_left(tmp_path, experiment):
     """--hours plans a seed whose run holds a checkpoint of update k for its remaining updates."""
     from fsaavn_jax.checkpoint import Checkpointer
 
-    paper_tables = _paper_tables()
+    paper_tables = experiment("paper_tables")
     cpu = protocols.get("cpu")
     row = next(r for r in cpu.rows("table1") if r.key == "replica-unheard-fsa-cnn-depth")
     run = str(tmp_path / "run")
