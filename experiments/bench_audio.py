@@ -42,7 +42,7 @@ from bench_env import bench_jax
 from fsaavn_jax.audio.acoustics import room_tails
 from fsaavn_jax.audio.placeholder import placeholder_spectrogram
 from fsaavn_jax.audio.spectrogram import num_stft_frames, spectrogram_shape
-from fsaavn_jax.audio.tap_bank import RENDER_CHUNK
+from fsaavn_jax.audio.tap_bank import resolve_render_chunk
 from fsaavn_jax.data import load as load_data
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
 from fsaavn_jax.scenes.sets import SAMPLE_RATE, load_procedural
@@ -95,7 +95,7 @@ def random_draws(bank, taps, batch, seed):
 
 def bench_render(bank, taps, batch, repeats):
     """(median ms per observation of the env's render, of the placeholder) (``experiments/roofline.py``)."""
-    ms, _ = bench_render_ab(bank, taps, batch, repeats, taps.render_chunk)
+    ms, _ = bench_render_ab(bank, taps, batch, repeats, taps.chunk_size)
     return ms["chunked"][0], ms["placeholder"][0]
 
 
@@ -175,7 +175,8 @@ def main():
     ap.add_argument("--steps", type=int, default=20, help="steps per compiled call in the env benchmark")
     ap.add_argument("--repeats", type=int, default=5, help="timed repeats; the median is printed")
     ap.add_argument("--image-size", type=int, default=32, help="view size (the audio does not depend on it)")
-    ap.add_argument("--chunk", type=int, default=RENDER_CHUNK, help="TapBank.render_chunk of the chunked render")
+    ap.add_argument("--chunk", type=int, default=None,
+                    help="TapBank.render_chunk of the chunked render (default: the backend's, 4 on a CPU)")
     ap.add_argument("--parts", nargs="+", default=["rt60", "render", "env", "memory"],
                     choices=["rt60", "render", "env", "memory"])
     ap.add_argument("--truncated-fft", type=int, nargs="*", default=[],
@@ -195,8 +196,9 @@ def main():
         bank, taps = data.bank, data.audio
         if "render" in args.parts:
             for b in args.batch:
-                ms, diff = bench_render_ab(bank, taps, b, args.repeats, args.chunk)
-                print(json.dumps({"bench": "render", "family": family, "batch": b, "chunk": args.chunk,
+                chunk = resolve_render_chunk(args.chunk)
+                ms, diff = bench_render_ab(bank, taps, b, args.repeats, chunk)
+                print(json.dumps({"bench": "render", "family": family, "batch": b, "chunk": chunk,
                                   "ms_per_obs": round(ms["chunked"][0], 3),
                                   "unchunked_ms_per_obs": round(ms["unchunked"][0], 3),
                                   "placeholder_ms_per_obs": round(ms["placeholder"][0], 4),

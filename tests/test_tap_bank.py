@@ -14,7 +14,7 @@ import skimage.measure
 
 from fsaavn_jax.audio import acoustics as A
 from fsaavn_jax.audio import sounds
-from fsaavn_jax.audio.tap_bank import TapBank, split_clips
+from fsaavn_jax.audio.tap_bank import RENDER_CHUNK, TapBank, resolve_render_chunk, split_clips
 from fsaavn_jax.data import load as load_data
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
 from fsaavn_jax.envs.avnav import sample_draws
@@ -74,16 +74,25 @@ def test_env_audio_equals_scipy_convolution_and_librosa(procedural_audio):
         assert np.abs(spectrogram_np(wave) - want).max() < 1e-5
 
 
+def test_render_chunk_defaults_to_chunks_on_cpu_only():
+    """By default a batch is rendered in chunks on the CPU and whole on accelerators; an explicit
+    chunk is kept on every backend."""
+    assert resolve_render_chunk(None, "cpu") == RENDER_CHUNK > 1
+    assert resolve_render_chunk(None, "gpu") == resolve_render_chunk(None, "tpu") == 0
+    assert resolve_render_chunk(2, "gpu") == 2 and resolve_render_chunk(0, "cpu") == 0
+    assert resolve_render_chunk(None) == (RENDER_CHUNK if jax.default_backend() == "cpu" else 0)
+
+
 def test_chunked_batch_render_equals_scipy_and_librosa(procedural_audio):
     """Vmapped, as the env renders it (``render_chunk`` observations at a time, a batch that is not
     a multiple of the chunk): every observation equals scipy's convolution + librosa, and the
     unchunked vmap (the path before chunking) gives the same values."""
     env, bank, taps, scenes, acoustics = procedural_audio
-    assert taps.render_chunk > 1
+    assert taps.chunk_size > 1  # the CPU backend's default
     rate = taps.sample_rate
     names, clips = split_clips("heard", "train", rate)
     rng = np.random.default_rng(11)
-    batch = taps.render_chunk + 2
+    batch = taps.chunk_size + 2
     s = rng.integers(len(scenes), size=batch)
     n = np.array([scenes[i].scene.num_nodes for i in s])
     r, t = rng.integers(n), rng.integers(n)

@@ -44,6 +44,19 @@ ROOM_SLOTS = 32  # room entries per scene slot (the 103 procedural scenes have a
 RENDER_CHUNK = 4  # observations rendered together when vmapped (docs/audio.md, "Rendering in chunks")
 
 
+def resolve_render_chunk(chunk: int | None, backend: str | None = None) -> int:
+    """The observations rendered together under vmap: ``chunk`` when given, else (``None``, the
+    default) RENDER_CHUNK on the CPU backend and the whole batch (0) on any other.
+
+    Why by backend: chunks keep a CPU core's working set in its cache (docs/audio.md, "Rendering
+    in chunks"); on a GPU, ``lax.map`` over chunks of 4 would run a batch of 256 as 64 sequential
+    rounds of small FFTs, where one batched FFT fills the device.
+    """
+    if chunk is not None:
+        return int(chunk)
+    return RENDER_CHUNK if (backend or jax.default_backend()) == "cpu" else 0
+
+
 @struct.dataclass
 class TapBank:
     """Sparse binaural acoustics of S scene slots (N nodes, K taps, R rooms) and M sound clips.
@@ -63,6 +76,7 @@ class TapBank:
       render_chunk: (static) when ``spectrogram`` is vmapped, the batch is rendered this many
         observations at a time (``lax.map``); 0 or 1 renders the whole batch as one vmapped program,
         the path before chunking (kept for the A/B in ``experiments/bench_audio.py``). Same values.
+        None (default): RENDER_CHUNK on the CPU, the whole batch elsewhere (``resolve_render_chunk``).
       fft_len: (static) 0: the exact render, FFTs of ``fft_length(T)`` = L points. Otherwise an
         *approximation* measured in docs/audio.md: FFTs of ``fft_len`` points with the RIR cut to its
         first ``fft_len - T + 1`` samples (so the linear convolution still does not wrap around);
@@ -84,7 +98,7 @@ class TapBank:
     clip_spectra: jax.Array
     sample_rate: int = struct.field(pytree_node=False)
     sound_names: tuple = struct.field(pytree_node=False)
-    render_chunk: int = struct.field(pytree_node=False, default=RENDER_CHUNK)
+    render_chunk: int | None = struct.field(pytree_node=False, default=None)
     fft_len: int = struct.field(pytree_node=False, default=0)
 
     # ------------------------------------------------------------------------------ building
@@ -178,6 +192,11 @@ class TapBank:
         return min(self.num_samples, self.fft_size - self.num_samples + 1)
 
     @property
+    def chunk_size(self) -> int:
+        """Observations rendered together under vmap on this backend (``resolve_render_chunk``)."""
+        return resolve_render_chunk(self.render_chunk)
+
+    @property
     def nbytes(self) -> int:
         return sum(x.nbytes for x in jax.tree_util.tree_leaves(self))
 
@@ -211,9 +230,10 @@ class TapBank:
     def spectrogram(self, scene_idx, receiver, heading, source, sound) -> jax.Array:
         """f32[65,F,2] ``render_spectrogram``; vmapped (as the env does), rendered ``render_chunk``
         observations at a time. The audio source interface of ``envs.AVNavEnv``."""
-        if self.render_chunk <= 1:
+        chunk = self.chunk_size
+        if chunk <= 1:
             return self.render_spectrogram(scene_idx, receiver, heading, source, sound)
-        return _chunked_render(self.render_chunk)(self, scene_idx, receiver, heading, source, sound)
+        return _chunked_render(chunk)(self, scene_idx, receiver, heading, source, sound)
 
 
 @functools.lru_cache(maxsize=None)
