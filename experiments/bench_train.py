@@ -30,7 +30,7 @@ It runs unchanged on a GPU, where the absolute rate is the figure that counts.
 Memory: before running a configuration it compiles it and reads XLA's own estimate
 (``memory_analysis()``: arguments + outputs + temporaries, less what is aliased) of the update and
 of the model-only bound. When that exceeds the budget (``--memory-budget-gb``, default: the
-machine's available memory less 1 GB) it retries with the encoders run in chunks
+free memory of the device it computes on, the GPU's on a GPU, less 1 GB) it retries with the encoders run in chunks
 (``PPOConfig.encoder_chunk``, the same values and gradients, activations recomputed), halving the
 chunk until it fits, and says so in the line (``encoder_chunk``, ``notes``); if no chunk
 fits, it prints a ``skipped`` line instead of running out of memory. The estimate covers XLA's
@@ -81,6 +81,7 @@ from fsaavn_jax.audio.procedural_table import procedural_host_table
 from fsaavn_jax.audio.tap_bank import procedural_tap_bank
 from fsaavn_jax.data import load as load_data
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
+from fsaavn_jax.memory import device_memory
 from fsaavn_jax.models.encoders import phase_chain_default
 from fsaavn_jax.models.policy import ActorCritic, apply_in_chunks
 from fsaavn_jax.ppo import PPOConfig, make_train, policy_config_for, shard_runner
@@ -95,15 +96,10 @@ def peak_rss_mb() -> float:
 
 
 def available_gb() -> float:
-    """MemAvailable of /proc/meminfo in GB (inf where there is none)."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) / 2**20
-    except OSError:
-        pass
-    return float("inf")
+    """GB free where the programs compute: the GPU's free memory on a GPU, the machine's
+    MemAvailable on a CPU (``memory.device_memory``); inf where neither is known."""
+    free = device_memory()[2]
+    return float("inf") if free is None else free / 2**30
 
 
 def compiled_gb(compiled) -> float | None:
