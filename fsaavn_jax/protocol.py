@@ -191,9 +191,12 @@ class Protocol:
         ``one_core``: in a process pinned to one core, where ``one_core_steps_per_s`` has a rate."""
         if row.waypoint:  # measured on one core beside another training process: used for both
             return self.waypoint_decisions_per_s[row.agent][row.audio]
-        if one_core and row.audio in self.one_core_steps_per_s:
-            return self.one_core_steps_per_s[row.audio]
-        return self.expected_steps_per_s * (self.table_speedup if row.audio == "table" else 1.0)
+        # A deaf row's env serves zeros and renders nothing, whatever its audio source: it trains
+        # at least as fast as a table row (the Telephone deaf seeds: 241-307 env-steps/s, shared).
+        audio = "table" if row.hearing == "deaf" else row.audio
+        if one_core and audio in self.one_core_steps_per_s:
+            return self.one_core_steps_per_s[audio]
+        return self.expected_steps_per_s * (self.table_speedup if audio == "table" else 1.0)
 
     def env_steps(self, row: Row) -> int:
         """Env steps one seed of ``row`` trains for (0 for the random policy); a waypoint agent's

@@ -101,6 +101,10 @@ def test_tables_share_rows_and_the_cpu_protocol_covers_the_issue():
     assert p.steps_per_s(render_row, one_core=True) == p.one_core_steps_per_s["render"] < p.steps_per_s(render_row)
     assert p.steps_per_s(table_row, one_core=True) == p.one_core_steps_per_s["table"] < p.steps_per_s(table_row)
     assert protocols.get("smoke").steps_per_s(render_row, one_core=True) == protocols.get("smoke").expected_steps_per_s
+    # A deaf row renders no audio: it is planned at the audio-free (table) rates, not the render's.
+    deaf = next(r for r in p.rows("controls") if r.hearing == "deaf" and r.split == "unheard")
+    assert deaf.audio == "render" and p.steps_per_s(deaf) == p.steps_per_s(table_row)
+    assert p.steps_per_s(deaf, one_core=True) == p.one_core_steps_per_s["table"]
     # A waypoint row's rate is in decisions/s, per audio source, and its maps are pooled 2 x 2.
     avwan = [r for r in p.rows("table1") if r.agent == "avwan"]
     assert {r.audio: p.steps_per_s(r) for r in avwan} == p.waypoint_decisions_per_s["avwan"]
