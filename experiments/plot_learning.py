@@ -41,7 +41,23 @@ def read_curves(path: str) -> dict[int, dict[str, np.ndarray]]:
     for seed, cols in out.items():
         order = np.argsort(cols["update"], kind="stable")
         curves[seed] = {k: np.asarray(v)[order] for k, v in cols.items()}
+        if "wall_s" in curves[seed]:
+            curves[seed]["wall_s"] = added_up(curves[seed]["wall_s"])
     return curves
+
+
+def added_up(wall: np.ndarray) -> np.ndarray:
+    """A run's wall-clock with its attempts added up. train.py continues wall_s when it resumes;
+    files written before it did restart at 0 in each resumed attempt, so where the clock falls the
+    earlier attempt's last value is added to the rest."""
+    wall = np.asarray(wall, np.float64)
+    if len(wall) < 2:
+        return wall
+    drops = np.flatnonzero(np.diff(wall) < 0) + 1
+    offset = np.zeros_like(wall)
+    for i in drops:
+        offset[i:] += wall[i - 1]
+    return wall + offset
 
 
 def smooth(y: np.ndarray, window: int) -> np.ndarray:

@@ -152,6 +152,9 @@ class MetricsLog:
       fields: its columns (the header).
       keep_through: the update the run starts from; rows after it are trimmed.
       log: where notes about repairs go (a callable taking a string).
+
+    Attributes:
+      kept: the rows (dicts of strings) kept from an earlier attempt, those through ``keep_through``.
     """
 
     def __init__(self, path: str, fields: Sequence[str], keep_through: int, log=None):
@@ -173,6 +176,7 @@ class MetricsLog:
             log(f"{path}: holds rows through update {have} but the run resumes from update {keep_through}: "
                 f"the rows of updates {have + 1}..{keep_through} are missing")
         atomic_write_text(path, ",".join(self.fields) + "\n" + "".join(_csv_line(self.fields, r) for r in rows))
+        self.kept = rows
         self._fh = open(path, "a", encoding="utf-8", newline="")
 
     def append(self, rows: Sequence[dict]) -> None:

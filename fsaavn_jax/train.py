@@ -299,6 +299,9 @@ class _RunLog:
         self.csv_path = os.path.join(run_dir, "metrics.csv")
         self._csv = MetricsLog(self.csv_path, CSV_FIELDS, done_updates)
         self._rows: list[dict] = []
+        # The training seconds of the attempts before this one (0 for a new run): a resumed run's
+        # wall_s goes on from there, so that curves against wall-clock add its sittings up.
+        self.wall_s_before = max((float(r["wall_s"]) for r in self._csv.kept), default=0.0)
         # purge_step drops events a previous attempt logged after the restored checkpoint (or,
         # for a run started again before its first checkpoint, all of them).
         tb_root = os.path.join(run_dir, "tb")
@@ -404,6 +407,7 @@ class _Training:
     saved_where: str = ""  # where the checkpoints are, for the message of a non-finite loss
     bar: Any = None
     t_start: float = 0.0
+    wall_s_before: float = 0.0  # training seconds of a resumed run's earlier attempts (metrics.csv)
 
     def save(self, update: int, state) -> None:
         """A checkpoint of ``update`` in every run directory, each of its own part of ``state``."""
@@ -527,6 +531,7 @@ def _loop(t: _Training, config: TrainConfig, chunk, signals: StopSignals) -> Non
         t.logs.extend(_RunLog(v.run_dir, t.seeds, t.done_updates, steps_per_update) for v in t.variants)
     t.bar = tqdm(total=config.num_updates * steps_per_member_update, initial=t.done_updates * steps_per_member_update,
                  unit="step", unit_scale=True, desc="train", file=sys.stdout, mininterval=1.0)
+    t.wall_s_before = max(log.wall_s_before for log in t.logs)
     t.t_start = time.perf_counter()
     while t.done_updates < config.num_updates:
         to_ckpt = config.checkpoint_every - t.done_updates % config.checkpoint_every
@@ -564,7 +569,7 @@ def _record(t: _Training, config: TrainConfig, new_runner, metrics, k: int, step
         v, s = members.variant_seed(m)
         t.logs[v].write({
             "seed": t.seeds[s], "update": t.done_updates, "env_steps": t.done_updates * steps_per_update,
-            "wall_s": round(time.perf_counter() - t.t_start, 3),
+            "wall_s": round(t.wall_s_before + time.perf_counter() - t.t_start, 3),
             # the whole program's rate: all members (seeds and variants) together
             "steps_per_s": round(steps_per_s, 1),
             "episodes": paper["episodes"], **{m_: paper.get(m_, float("nan")) for m_ in METRIC_NAMES},

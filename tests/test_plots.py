@@ -94,6 +94,14 @@ def test_evaluate_render_writes_a_picture_and_a_video_per_episode(tmp_path):
     assert not os.path.exists(out / "render" / "trial0_ep0002.png")
 
 
+def test_learning_curves_add_up_the_attempts_of_a_resumed_run(experiment):
+    """A metrics.csv whose clock restarted at each resume (files written before train.py continued
+    it) is read with its attempts added up; a continuous clock is unchanged."""
+    pl = experiment("plot_learning")
+    np.testing.assert_allclose(pl.added_up([10, 20, 5, 15, 3, 4]), [10, 20, 25, 35, 38, 39])
+    np.testing.assert_allclose(pl.added_up([1, 2, 3]), [1, 2, 3])
+
+
 def test_learning_curves_of_a_short_run(tmp_path, experiment):
     """A run with fewer logged chunks than the smoothing window (a learning check's 10 rows at the
     default window of 10) keeps its length; values are the centred means, NaN chunks skipped."""

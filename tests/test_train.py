@@ -154,6 +154,14 @@ def test_resume_continues_exactly(tmp_path):
 
     straight = run(_blind_smoke(tmp_path, "straight", "--num-updates", "4"))
     first = run(_blind_smoke(tmp_path, "split", "--num-updates", "2"))
+    # As if the first attempt had trained for 1000 s: the resumed rows' wall-clock goes on from it.
+    log = os.path.join(first, "metrics.csv")
+    rows = list(csv.DictReader(open(log)))
+    rows[-1]["wall_s"] = "1000.0"
+    with open(log, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]), lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
     resumed = run(parse_args(["--resume", first, "--num-updates", "4"]))
     assert resumed == first
     a, b = _params(straight, 4), _params(resumed, 4)
@@ -162,6 +170,7 @@ def test_resume_continues_exactly(tmp_path):
     rows_a = list(csv.DictReader(open(os.path.join(straight, "metrics.csv"))))
     rows_b = list(csv.DictReader(open(os.path.join(resumed, "metrics.csv"))))
     assert [r["update"] for r in rows_b] == ["2", "4"]
+    assert 1000.0 < float(rows_b[1]["wall_s"]) < 1000.0 + float(rows_a[1]["wall_s"]) + 600
     for ra, rb in zip(rows_a, rows_b):
         assert ra["total_loss"] == rb["total_loss"] and ra["SRT"] == rb["SRT"]
     with pytest.raises(FileExistsError, match="--resume"):
