@@ -83,6 +83,19 @@ def test_render_chunk_defaults_to_chunks_on_cpu_only():
     assert resolve_render_chunk(None) == (RENDER_CHUNK if jax.default_backend() == "cpu" else 0)
 
 
+def test_evaluation_slots_are_few_only_for_the_cpu_render():
+    """evaluate's default batch: 16 slots when a CPU renders the audio, 250 otherwise."""
+    from types import SimpleNamespace
+
+    from fsaavn_jax.evaluate import default_slots
+
+    ac = A.scene_acoustics(symmetric_room(), None, 16000, positions=np.array([[1.0, 1.0], [2.0, 2.0]]))
+    rendered = SimpleNamespace(audio=TapBank.stack([ac], sounds.synthesize("telephone", 16000)[None], ["telephone"]))
+    placeholder = SimpleNamespace(audio=None)
+    assert default_slots(rendered, "cpu") == 16 and default_slots(placeholder, "cpu") == 250
+    assert default_slots(rendered, "gpu") == default_slots(placeholder, "gpu") == 250
+
+
 def test_chunked_batch_render_equals_scipy_and_librosa(procedural_audio):
     """Vmapped, as the env renders it (``render_chunk`` observations at a time, a batch that is not
     a multiple of the chunk): every observation equals scipy's convolution + librosa, and the

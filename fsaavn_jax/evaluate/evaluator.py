@@ -278,10 +278,13 @@ class EvalResult:
 WIDE_SLOTS, RENDERED_AUDIO_SLOTS = 250, 16
 
 
-def default_slots(env_params) -> int:
-    """How many episodes to play at once when not told: 16 with rendered audio, else 250."""
+def default_slots(env_params, backend: str | None = None) -> int:
+    """How many episodes to play at once when not told: on the CPU 16 with rendered audio, else
+    250; 250 on any other backend (default: jax's), whose batched render costs little per slot."""
     from fsaavn_jax.audio.tap_bank import TapBank
 
+    if (backend or jax.default_backend()) != "cpu":
+        return WIDE_SLOTS
     # A waypoint agent's params read as the env's too (agents.WaypointAgentParams).
     return RENDERED_AUDIO_SLOTS if isinstance(env_params.audio, TapBank) else WIDE_SLOTS
 
