@@ -26,9 +26,14 @@ as does ``--dry-run`` run under ``taskset``.
 
 One process per core: the cpu protocol's small operations use two cores less well than two
 processes use one each (``experiments/bench_cores.py``; docs/benchmarks.md), so on a 2-core
-machine run two of these side by side with ``--separate-seeds``, e.g. ``taskset -c 0 python
-experiments/paper_tables.py ...`` and ``taskset -c 1 ...`` with the same arguments. Each claims the
-seed it trains (``<runs>/<key>-s<seed>.claim``), so the two share the rows and no seed is trained twice.
+machine run two of these side by side with ``--separate-seeds``: ``--workers 2`` starts them, each
+pinned to one CPU of this process's affinity and logging to ``<runs>/worker<k>.log``, waits for
+both (a SIGINT or SIGTERM is passed on to them: each saves its checkpoint) and then writes the
+tables. By hand it is ``taskset -c 0 python experiments/paper_tables.py ...`` and ``taskset -c 1
+...`` with the same arguments. Each process claims the seed it trains
+(``<runs>/<key>-s<seed>.claim``), so they share the rows and no seed is trained twice. Every
+worker holds its own env, and a table row's worker its own audio tables (7.2 GB in the cpu
+protocol): mind the memory before giving more workers than two.
 
 Results directories: ``docs/results/<protocol>`` (committed; a few kB per row) for paper and cpu,
 ``runs/results-smoke`` for smoke.
@@ -313,6 +318,53 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
               file=sys.stderr)
 
 
+def without_workers_flag(argv: list[str]) -> list[str]:
+    """``argv`` without ``--workers N`` / ``--workers=N``: the command each worker runs."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--workers":
+            skip = True
+        elif not a.startswith("--workers="):
+            out.append(a)
+    return out
+
+
+def run_workers(command: list[str], cpus: list[int], log_dir: str) -> int:
+    """Run ``command`` once per CPU of ``cpus``, each process pinned to its CPU (the affinity the
+    planner reads, ``one_core_process``) with its output in ``log_dir/worker<k>.log``; wait for
+    all, passing SIGINT and SIGTERM on to them. Returns the largest exit status."""
+    import signal
+    import subprocess
+
+    os.makedirs(log_dir, exist_ok=True)
+    procs = []
+    for k, cpu in enumerate(cpus):
+        log_path = os.path.join(log_dir, f"worker{k}.log")
+        with open(log_path, "w") as log:
+            procs.append(subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                          preexec_fn=lambda c=cpu: os.sched_setaffinity(0, {c})))
+        print(f"worker {k} on CPU {cpu}: pid {procs[-1].pid}, log {log_path}", file=sys.stderr)
+
+    def forward(signum, _frame):
+        for proc in procs:
+            if proc.poll() is None:
+                proc.send_signal(signum)
+
+    previous = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        codes = [proc.wait() for proc in procs]
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    for k, code in enumerate(codes):
+        if code:
+            print(f"worker {k} exited with status {code}: see {os.path.join(log_dir, f'worker{k}.log')}",
+                  file=sys.stderr)
+    return max(codes, default=0)
+
+
 def release_memory() -> None:
     """Free a finished part's arrays before the next part builds its env. Its audio tables can stay
     reachable through jax's compilation caches (the table store is a static field of the env params,
@@ -347,7 +399,15 @@ def main(argv=None) -> int:
     ap.add_argument("--hours", type=float, default=None,
                     help="time this sitting has: do not start a row (or, with --separate-seeds, a seed) expected to "
                     "end after it, from the protocol's measured rates")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="processes to run side by side, one per CPU (pinned; the cpu protocol's way on a small "
+                    "machine), sharing the seeds; their logs go to <runs>/worker<k>.log (default 1: this process)")
     args = ap.parse_args(argv)
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [0]
+    if args.workers < 1 or args.workers > len(cpus):
+        ap.error(f"--workers: must be between 1 and the {len(cpus)} CPU(s) this process may use, got {args.workers}")
+    if args.workers > 1 and args.tables_only:
+        ap.error("--workers: --tables-only trains nothing, so it has nothing to share out")
     proto = protocols.get(args.protocol)
     every = [t for t in protocols.TABLES if proto.splits.get(t)]  # the protocol's tables, all of tables.md
     tables = args.tables or every
@@ -363,11 +423,17 @@ def main(argv=None) -> int:
         if unknown:
             ap.error(f"--rows: {', '.join(unknown)} not among the rows of {', '.join(tables)} (see --dry-run)")
         rows = [r for r in rows if r.key in set(args.rows)]
-    if args.dry_run:
-        print("\n".join(plan(proto, rows, results_dir, args.separate_seeds, one_core_process())))
-        return 0
     if args.hours is not None and args.hours <= 0:
         ap.error(f"--hours: must be positive, got {args.hours:g}")
+    if args.dry_run:
+        print("\n".join(plan(proto, rows, results_dir, args.separate_seeds, one_core_process() or args.workers > 1)))
+        return 0
+    if args.workers > 1:
+        argv = sys.argv[1:] if argv is None else list(argv)
+        code = run_workers([sys.executable, os.path.abspath(__file__), *without_workers_flag(argv)],
+                           cpus[: args.workers], runs_dir)
+        print(write_tables(proto, every, results_dir, claims_md(proto, every, results_dir)))
+        return code
     if not args.tables_only:
         t0 = time.perf_counter()
         deadline = None if args.hours is None else t0 + args.hours * 3600

@@ -265,3 +265,25 @@ def test_a_resumed_seed_is_planned_for_the_training_it_has_left(tmp_path, experi
     full, eval_only = paper_tables.expected_s(cpu, row, 1), paper_tables.expected_s(cpu, row, 1, trained_fraction=1.0)
     assert paper_tables.expected_s(cpu, row, 1, trained_fraction=0.25) - eval_only == pytest.approx(
         0.75 * (full - eval_only))
+
+
+def test_workers_run_the_command_once_per_cpu_each_pinned(tmp_path, experiment, capsys):
+    """``--workers N``: the command without the flag, once per CPU, each process on its own CPU and
+    logging to <runs>/worker<k>.log; the largest exit status is returned. A count past the CPUs
+    this process may use is refused by name before anything runs."""
+    import sys
+
+    paper_tables = experiment("paper_tables")
+    assert paper_tables.without_workers_flag(["--protocol", "cpu", "--workers", "2", "--hours", "1"]) == [
+        "--protocol", "cpu", "--hours", "1"]
+    assert paper_tables.without_workers_flag(["--workers=2", "--dry-run"]) == ["--dry-run"]
+    cpus = sorted(os.sched_getaffinity(0))
+    probe = "import os, sys; print(sorted(os.sched_getaffinity(0))); sys.exit(int(sys.argv[1]))"
+    code = paper_tables.run_workers([sys.executable, "-c", probe, "0"], cpus[:2], str(tmp_path))
+    assert code == 0
+    for k, cpu in enumerate(cpus[:2]):
+        assert (tmp_path / f"worker{k}.log").read_text().strip() == f"[{cpu}]"
+    assert paper_tables.run_workers([sys.executable, "-c", probe, "3"], cpus[:1], str(tmp_path)) == 3
+    with pytest.raises(SystemExit):
+        paper_tables.main(["--protocol", "smoke", "--workers", str(len(cpus) + 1), "--dry-run"])
+    assert "--workers: must be between 1 and" in capsys.readouterr().err
