@@ -287,9 +287,11 @@ _CPU = Protocol(
     table_speedup=1.5,
     # One process per core, the other core training too (results.md, sessions 12-14, AMD EPYC): FSA seeds on
     # float16 tables trained 480k steps in 1,992-2,948 s (163-241/s; 200 the typical low end), rendered (the
-    # unheard column) at 84-96/s. The 175 above is an Intel Xeon's one process on both cores; on the EPYC
+    # unheard column) at 84-96/s beside benchmarks (session 14) and at 116-141/s (medians of four seeds,
+    # session 15) with only the two seeds and short tests running: 110 plans a sitting that runs nothing
+    # heavier beside its seeds. The 175 above is an Intel Xeon's one process on both cores; on the EPYC
     # that gives 120.5 rendered (session 14). Before these, --hours with taskset started seeds that ran past it.
-    one_core_steps_per_s={"table": 200.0, "render": 85.0},
+    one_core_steps_per_s={"table": 200.0, "render": 110.0},
     # AV-WaN on the pooled map, one core, the other training: its Table 1 seeds trained 120k decisions
     # in 1,309-1,345 s on tables (89-92/s; bench_waypoint's parts, docs/baselines.md, gave 74); rendered,
     # the rollout's 150 decisions take 150 x 0.67 s (not trained yet; estimated from the parts).
