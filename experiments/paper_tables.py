@@ -285,13 +285,14 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
     else:
         parts = [("all", row.key, cfg, list(range(len(seeds))), proto.trials, len(seeds))]
     for part, name, part_cfg, seed_indices, trials, trained_seeds in parts:
-        expected = expected_s(proto, row, trained_seeds, one_core_process(),
-                              trained_fraction(proto, row, os.path.join(runs_dir, name)))
-        if deadline is not None and time.perf_counter() + expected > deadline:
-            what = "" if part == "all" else f" for seed {part}"
-            print(f"row {row.key}: expected to take {expected / 3600:.1f} h{what}, past --hours: not started",
-                  file=sys.stderr)
-            return
+        if deadline is not None:  # the plan reads the part's checkpoint: only when there is a deadline
+            expected = expected_s(proto, row, trained_seeds, one_core_process(),
+                                  trained_fraction(proto, row, os.path.join(runs_dir, name)))
+            if time.perf_counter() + expected > deadline:
+                what = "" if part == "all" else f" for seed {part}"
+                print(f"row {row.key}: expected to take {expected / 3600:.1f} h{what}, past --hours: not started",
+                      file=sys.stderr)
+                return
         claim = claim_part(runs_dir, name)
         if claim is None or (part != "all" and os.path.exists(os.path.join(out, f"eval-s{part}.json"))):
             if claim is not None:
@@ -428,13 +429,12 @@ def main(argv=None) -> int:
     if args.dry_run:
         print("\n".join(plan(proto, rows, results_dir, args.separate_seeds, one_core_process() or args.workers > 1)))
         return 0
+    code = 0
     if args.workers > 1:
         argv = sys.argv[1:] if argv is None else list(argv)
         code = run_workers([sys.executable, os.path.abspath(__file__), *without_workers_flag(argv)],
                            cpus[: args.workers], runs_dir)
-        print(write_tables(proto, every, results_dir, claims_md(proto, every, results_dir)))
-        return code
-    if not args.tables_only:
+    elif not args.tables_only:
         t0 = time.perf_counter()
         deadline = None if args.hours is None else t0 + args.hours * 3600
         for r in rows:
@@ -447,7 +447,7 @@ def main(argv=None) -> int:
     # tables.md always holds every table of the protocol: a sitting that trains only Table 1 must
     # not drop the controls (or Tables 2-3) that earlier sittings stored.
     print(write_tables(proto, every, results_dir, claims_md(proto, every, results_dir)))
-    return 0
+    return code
 
 
 if __name__ == "__main__":
