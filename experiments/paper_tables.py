@@ -114,14 +114,35 @@ def trained_fraction(proto, row, run_path: str) -> float:
         return 0.0
     from fsaavn_jax.checkpoint import Checkpointer
 
-    cfg = proto.train_config(row)
-    updates = proto.env_steps(row) // (cfg["num_envs"] * cfg["num_steps"])
+    updates = proto.num_updates(row)
     ck = Checkpointer(run_path, create=False)
     try:
         latest = ck.latest() or 0
     finally:
         ck.close()
     return min(1.0, latest / updates) if updates else 0.0
+
+
+class Pace:
+    """How this sitting's machine compares with the protocol's rates: the wall-clock a part took
+    over what ``expected_s`` planned for it, from the last part this process trained mostly
+    (at least half) in this sitting; 1 until one has. The rates were measured on other sittings'
+    machines, and a machine of the same size can be twice as slow (docs/results.md, session 16:
+    rendered seeds at 65 env-steps/s per core against 116-141), so ``--hours`` plans the parts that
+    follow at this factor and does not start a seed the sitting cannot finish."""
+
+    def __init__(self) -> None:
+        self.factor = 1.0
+
+    def planned(self, expected_s: float) -> float:
+        """s: ``expected_s`` at this machine's measured pace."""
+        return expected_s * self.factor
+
+    def observe(self, expected_s: float, actual_s: float, trained_fraction: float) -> None:
+        """A part planned at ``expected_s`` took ``actual_s``; one resumed past half its training
+        (mostly compile and evaluation) says little about the rate and is not counted."""
+        if trained_fraction <= 0.5 and expected_s > 0:
+            self.factor = actual_s / expected_s
 
 
 def seeds_to_train(proto, row, results_dir: str, separate_seeds: bool) -> list[int]:
@@ -266,14 +287,15 @@ def _row_lock(runs_dir: str, row):
 
 
 def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separate_seeds: bool = False,
-            deadline: float | None = None) -> None:
+            deadline: float | None = None, pace: Pace | None = None) -> None:
     """Train (unless random) and evaluate one row, then store its small results.
 
     The row is trained in parts: one program for all seeds (vmapped), or with ``separate_seeds``
     one run ``<key>-s<seed>`` per seed not yet stored, each evaluated and stored as soon as it is
     done. Seed k starts from the same key either way (``PRNGKey(k)``), so the row means the same;
     what changes is that a sitting that ends loses at most one seed's training. ``deadline``
-    (``time.perf_counter()`` value): no part expected to end after it is started. A seed another
+    (``time.perf_counter()`` value): no part expected to end after it is started, at ``pace`` (the
+    sitting's, shared by its rows; each part that ends updates it). A seed another
     live process has claimed (``claim_part``), or stored meanwhile, is left to it."""
     out = row_dir(results_dir, row)
     cfg = proto.train_config(row)
@@ -284,14 +306,16 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
         parts = [(k, f"{row.key}-s{k}", {**cfg, "seed": k, "num_seeds": 1}, [0], proto.trials, 1) for k in seeds]
     else:
         parts = [("all", row.key, cfg, list(range(len(seeds))), proto.trials, len(seeds))]
+    pace = Pace() if pace is None else pace
     for part, name, part_cfg, seed_indices, trials, trained_seeds in parts:
         if deadline is not None:  # the plan reads the part's checkpoint: only when there is a deadline
-            expected = expected_s(proto, row, trained_seeds, one_core_process(),
-                                  trained_fraction(proto, row, os.path.join(runs_dir, name)))
-            if time.perf_counter() + expected > deadline:
+            fraction = trained_fraction(proto, row, os.path.join(runs_dir, name))
+            expected = expected_s(proto, row, trained_seeds, one_core_process(), fraction)
+            if time.perf_counter() + pace.planned(expected) > deadline:
                 what = "" if part == "all" else f" for seed {part}"
-                print(f"row {row.key}: expected to take {expected / 3600:.1f} h{what}, past --hours: not started",
-                      file=sys.stderr)
+                at = "" if pace.factor == 1.0 else f" at this sitting's pace ({pace.factor:.2f}x the protocol's rates)"
+                print(f"row {row.key}: expected to take {pace.planned(expected) / 3600:.1f} h{what}{at}, "
+                      "past --hours: not started", file=sys.stderr)
                 return
         claim = claim_part(runs_dir, name)
         if claim is None or (part != "all" and os.path.exists(os.path.join(out, f"eval-s{part}.json"))):
@@ -306,6 +330,8 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
             for i in seed_indices:
                 _evaluate(proto, row, run_path, i, trials, out, progress)
             wall = {"train_s": round(t1 - t0, 1), "eval_s": round(time.perf_counter() - t1, 1)}
+            if deadline is not None:
+                pace.observe(expected, time.perf_counter() - t0, fraction)
             with _row_lock(runs_dir, row):
                 _merge_metrics(run_path, out)
                 if os.path.exists(os.path.join(run_path, "config.json")):
@@ -437,12 +463,13 @@ def main(argv=None) -> int:
     elif not args.tables_only:
         t0 = time.perf_counter()
         deadline = None if args.hours is None else t0 + args.hours * 3600
+        pace = Pace()
         for r in rows:
             if is_complete(results_dir, r, proto.seeds):
                 print(f"row {r.key}: complete in {results_dir}, skipped", file=sys.stderr)
                 continue
             run_row(proto, r, results_dir, runs_dir, progress=not args.no_progress,
-                    separate_seeds=args.separate_seeds, deadline=deadline)
+                    separate_seeds=args.separate_seeds, deadline=deadline, pace=pace)
         print(f"{len(rows)} rows in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     # tables.md always holds every table of the protocol: a sitting that trains only Table 1 must
     # not drop the controls (or Tables 2-3) that earlier sittings stored.

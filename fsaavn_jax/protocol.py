@@ -198,16 +198,23 @@ class Protocol:
             return self.one_core_steps_per_s[audio]
         return self.expected_steps_per_s * (self.table_speedup if audio == "table" else 1.0)
 
+    def num_updates(self, row: Row) -> int:
+        """PPO updates one seed of ``row`` trains for (0 for the random policy): ``total_steps``
+        rounded up to whole rollouts of ``num_envs x num_steps``, as ``fsaavn_jax.train`` does."""
+        if row.random:
+            return 0
+        cfg = self.train_config(row)
+        if cfg.get("total_steps"):
+            return -(-cfg["total_steps"] // (cfg["num_envs"] * cfg["num_steps"]))
+        return cfg["num_updates"]
+
     def env_steps(self, row: Row) -> int:
         """Env steps one seed of ``row`` trains for (0 for the random policy); a waypoint agent's
         are its decisions (each one up to 10 low-level steps)."""
         if row.random:
             return 0
         cfg = self.train_config(row)
-        if cfg.get("total_steps"):
-            per_update = cfg["num_envs"] * cfg["num_steps"]
-            return -(-cfg["total_steps"] // per_update) * per_update
-        return cfg["num_envs"] * cfg["num_steps"] * cfg["num_updates"]
+        return cfg["num_envs"] * cfg["num_steps"] * self.num_updates(row)
 
 
 def as_flags(fields: dict[str, Any]) -> list[str]:

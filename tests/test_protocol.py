@@ -7,6 +7,7 @@ import json
 import math
 import os
 import subprocess
+import time
 
 import jax
 import jax.numpy as jnp
@@ -76,6 +77,7 @@ def test_every_row_of_every_protocol_is_a_valid_training_command(name):
             r.fusion, r.encoder, r.modality, r.hearing, r.split, r.audio, r.agent)
         assert cfg.num_seeds == p.seeds
         if not r.random:
+            assert cfg.num_updates == p.num_updates(r)
             assert cfg.num_updates * cfg.num_envs * cfg.num_steps == p.env_steps(r)
 
 
@@ -265,6 +267,28 @@ def test_a_resumed_seed_is_planned_for_the_training_it_has_left(tmp_path, experi
     full, eval_only = paper_tables.expected_s(cpu, row, 1), paper_tables.expected_s(cpu, row, 1, trained_fraction=1.0)
     assert paper_tables.expected_s(cpu, row, 1, trained_fraction=0.25) - eval_only == pytest.approx(
         0.75 * (full - eval_only))
+
+
+def test_hours_plans_at_the_pace_this_sitting_measured(tmp_path, experiment, capsys):
+    """A part that took twice its plan makes --hours plan the next ones at twice the protocol's
+    rates: a seed that would fit at those rates is not started when it would not at the measured
+    pace. A part resumed past half its training does not set the pace."""
+    paper_tables = experiment("paper_tables")
+    pace = paper_tables.Pace()
+    assert pace.planned(100.0) == 100.0
+    pace.observe(100.0, 200.0, trained_fraction=0.0)
+    assert pace.factor == 2.0 and pace.planned(100.0) == 200.0
+    pace.observe(10.0, 100.0, trained_fraction=0.9)  # mostly compile and evaluation: not counted
+    assert pace.factor == 2.0
+    p = protocols.get("smoke")
+    row = p.rows("controls")[0]
+    expected = paper_tables.expected_s(p, row, 1, paper_tables.one_core_process())
+    runs, results = str(tmp_path / "runs"), str(tmp_path / "results")
+    paper_tables.run_row(p, row, results, runs, progress=False, separate_seeds=True,
+                         deadline=time.perf_counter() + 1.5 * expected, pace=pace)
+    err = capsys.readouterr().err
+    assert f"row {row.key}: expected to take" in err and "at this sitting's pace (2.00x" in err
+    assert not os.path.exists(runs)  # nothing claimed, nothing trained
 
 
 def test_workers_run_the_command_once_per_cpu_each_pinned(tmp_path, experiment, capsys):
