@@ -52,6 +52,7 @@ import shutil
 import sys
 import time
 
+from fsaavn_jax import process_claim
 from fsaavn_jax import protocol as protocols
 from fsaavn_jax.claims import claims_md
 from fsaavn_jax.results import eval_files, is_complete, row_dir, write_tables
@@ -240,38 +241,7 @@ def claim_part(runs_dir: str, name: str) -> str | None:
     live process on this machine holds it. Several paper_tables processes (e.g. one pinned to each
     core, ``taskset -c K``) can then work through the same rows with ``--separate-seeds``, each seed
     trained once. A claim whose process has died is taken over (its run resumes from its checkpoint)."""
-    os.makedirs(runs_dir, exist_ok=True)
-    path = os.path.join(runs_dir, f"{name}.claim")
-    for _ in range(2):
-        try:
-            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            try:
-                with open(path) as fh:
-                    pid = int(fh.read().strip() or 0)
-            except (OSError, ValueError):
-                pid = 0
-            if pid and _alive(pid):
-                return None
-            try:
-                os.unlink(path)  # its process is gone: take the run over
-            except FileNotFoundError:
-                pass
-            continue
-        with os.fdopen(fd, "w") as fh:
-            fh.write(str(os.getpid()))
-        return path
-    return None
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+    return process_claim.claim(os.path.join(runs_dir, f"{name}.claim"))
 
 
 @contextlib.contextmanager
@@ -320,7 +290,7 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
         claim = claim_part(runs_dir, name)
         if claim is None or (part != "all" and os.path.exists(os.path.join(out, f"eval-s{part}.json"))):
             if claim is not None:
-                os.unlink(claim)
+                process_claim.release(claim)
             print(f"row {row.key}: {name} is another process's (claimed or stored), skipped", file=sys.stderr)
             continue
         try:
@@ -338,7 +308,7 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
                     shutil.copy(os.path.join(run_path, "config.json"), os.path.join(out, "config.json"))
                 _write_row_json(proto, row, results_dir, cfg, {part: wall})
         finally:
-            os.unlink(claim)
+            process_claim.release(claim)
             release_memory()
         what = "" if part == "all" else f" seed {part}"
         print(f"row {row.key}{what}: trained in {wall['train_s']:.0f} s, evaluated in {wall['eval_s']:.0f} s -> {out}",

@@ -4,13 +4,14 @@
 from __future__ import annotations
 
 import dataclasses
+import subprocess
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fsaavn_jax import config_check, runs, train
+from fsaavn_jax import config_check, process_claim, runs, train
 from fsaavn_jax.audio import procedural_table as pt
 from fsaavn_jax.audio.spectrogram_table import NUM_HEADINGS, SpectrogramTable, build_scene_table
 from fsaavn_jax.audio.tap_bank import procedural_tap_bank, split_clips
@@ -240,3 +241,49 @@ def test_waypoint_agents_hear_the_table_inside_their_macro_steps(small):
         np.testing.assert_array_equal(rb, ra)
         np.testing.assert_array_equal(nb, na)
     assert any((n > 1).any() for _, _, n in out["table"]), "some macro steps ran several low-level steps"
+
+
+def test_processes_side_by_side_build_different_scenes(small, tmp_path, monkeypatch):
+    """``scene_tables`` leaves a scene whose build a live process has claimed, builds the others,
+    then waits and reads that one from the cache once the other process has written it; the
+    tables come back in slot order. A claim left by a dead process is taken over."""
+    ps = small[0]
+    scenes = [ps, ss.subscene(ps, 7)]
+    names, clips = split_clips("telephone", "train", ps.scene.sample_rate)
+    kw = dict(dtype="float16", cache_dir=tmp_path)
+    held = pt._build_claim(scenes[0], clips, names, "float16", tmp_path)
+    assert isinstance(held, str) and held.endswith(".building")
+    with open(held, "w") as fh:
+        fh.write("1")  # pid 1 is alive on any machine: another process is building scene 0
+    assert pt._build_claim(scenes[0], clips, names, "float16", tmp_path) is False
+    waits, logs = [], []
+
+    def the_other_process_finishes(seconds):
+        waits.append(seconds)
+        pt.scene_table(scenes[0], clips, names, **kw)  # it writes its table to the cache ...
+        process_claim.release(held)  # ... and releases its claim
+
+    monkeypatch.setattr(pt, "_wait", the_other_process_finishes)
+    tables, _, report = pt.scene_tables(scenes, "telephone", "train", log=logs.append, **kw)
+    assert waits == [pt.BUILD_POLL_S]  # scene 1 was built before waiting for scene 0
+    assert (report.built, report.cache_hits) == (1, 1)
+    assert any("being built by another process" in m for m in logs)
+    for got, want in zip(tables, [pt.scene_table(p, clips, names, **kw) for p in scenes]):
+        np.testing.assert_array_equal(got.values, want.values)
+    assert not list(tmp_path.rglob("*.building"))
+    assert pt._build_claim(scenes[0], clips, names, "float16", tmp_path) is None  # cached: nothing to build
+
+    def no_wait(seconds):
+        raise AssertionError("a dead process's claim should have been taken over")
+
+    monkeypatch.setattr(pt, "_wait", no_wait)
+    for f in tmp_path.rglob("*.npz"):
+        f.unlink()
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    stale = pt._build_claim(scenes[1], clips, names, "float16", tmp_path)
+    with open(stale, "w") as fh:
+        fh.write(str(dead.pid))
+    tables, _, report = pt.scene_tables(scenes, "telephone", "train", log=logs.append, **kw)
+    assert (report.built, report.cache_hits) == (2, 0)
+    assert not list(tmp_path.rglob("*.building"))

@@ -18,6 +18,12 @@ Memory: ``N^2 * 4 * 65 * F * 2`` values per scene per sound (F = 69 at 44.1 kHz,
 35,880 bytes per (receiver, source) pair in uint8 at 44.1 kHz. ``estimate`` gives the figure before
 anything is built and ``check_memory`` refuses a table that does not fit in the memory available.
 
+Building side by side: ``scene_tables`` claims each scene's build (``process_claim``, a
+``<file>.building`` claim beside the cache file), so processes started together on a machine
+without the cache (``paper_tables.py --workers 2``, one per core) build different scenes and read
+each other's from the cache once written, instead of each building every scene; a claim whose
+process died is taken over.
+
 Serving: ``HostSpectrogramTable`` keeps each scene's table as a numpy array in host memory, unpadded,
 and the env reads one observation per environment and step through ``jax.pure_callback``. Why not
 a ``SpectrogramTable`` (device arrays) in ``env_params``: ``ppo.make_train`` closes over
@@ -46,6 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from fsaavn_jax import process_claim
 from fsaavn_jax.audio import acoustics, head, spectrogram
 from fsaavn_jax.audio.acoustics import DEFAULT_TAPS, scene_acoustics
 from fsaavn_jax.audio.spectrogram import spectrogram_shape
@@ -286,15 +293,52 @@ def scene_tables(scenes, sound_split: str, sound_subset: str, *, dtype: str = "u
                                                for path in _cache_entries(p, clips, names, dtype, cache_dir)[1])
         check_memory(est, need_build=need_build, log=log)
     report = BuildReport()
-    tables = []
-    for p in scenes:
-        tables.append(scene_table(p, clips, names, dtype=dtype, cache_dir=cache_dir, use_cache=use_cache,
-                                  progress=progress, report=report))
+    tables: dict[int, SceneTable] = {}
+    pending, waiting = list(range(len(scenes))), set()
+    while pending:
+        deferred = []
+        for i in pending:
+            claim = _build_claim(scenes[i], clips, names, dtype, cache_dir) if use_cache else None
+            if claim is False:  # another live process builds this table: read it once it is written
+                if i not in waiting:
+                    log(f"{FLAG}: {scenes[i].scene.name}'s table is being built by another process; "
+                        "building the others meanwhile")
+                    waiting.add(i)
+                deferred.append(i)
+                continue
+            try:
+                tables[i] = scene_table(scenes[i], clips, names, dtype=dtype, cache_dir=cache_dir,
+                                        use_cache=use_cache, progress=progress, report=report)
+            finally:
+                if claim:
+                    process_claim.release(claim)
+        if deferred and deferred == pending:  # nothing left to build here: wait for the other builders
+            _wait(BUILD_POLL_S)
+        pending = deferred
     if report.built:
         per = report.build_seconds / max(report.spectrograms, 1)
         log(f"{FLAG}: built {report.built} table(s), {report.spectrograms} spectrograms in "
             f"{report.build_seconds:.0f} s ({per * 1e3:.2f} ms each); {report.cache_hits} read from the cache")
-    return tables, tuple(names), report
+    return [tables[i] for i in range(len(scenes))], tuple(names), report
+
+
+BUILD_POLL_S = 5.0  # how often a process waiting for another's table looks for it
+
+
+def _wait(seconds: float) -> None:
+    time.sleep(seconds)  # a module function, so tests can stand in for the other process
+
+
+def _build_claim(ps, clips: np.ndarray, names: Sequence[str], dtype: str, cache_dir) -> str | bool | None:
+    """Before one scene's table is built: None when every sound's file is in the cache (nothing to
+    build), the path of this process's build claim, or False when another live process holds it.
+    Two training processes started together (one per core) on a machine without the cache then
+    build different scenes, each reading the other's from the cache, instead of both building all."""
+    paths = _cache_entries(ps, clips, names, dtype, cache_dir)[1]
+    if all(path.exists() for path in paths):
+        return None
+    claim = process_claim.claim(str(paths[0]) + ".building")
+    return False if claim is None else claim
 
 
 # -------------------------------------------------------------------------------------- serving
