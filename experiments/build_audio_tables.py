@@ -8,6 +8,11 @@ them beforehand, in its own process, keeps that cost out of the first row's trai
 it run beside other work. The tables are built exactly as training builds them (the same
 ``build_env`` call on the protocol's train flags), so training finds them in the cache
 (``~/.cache/fsaavn_jax`` or ``$FSAAVN_CACHE``). Prints the per-spectrogram build time.
+
+Processes started together share the build, each scene built by one of them (its build is
+claimed, ``procedural_table.scene_tables``): on a 2-core machine ``taskset -c 0 python
+experiments/build_audio_tables.py & taskset -c 1 python experiments/build_audio_tables.py``, or
+``paper_tables.py --workers 2`` on table rows, whose workers build the tables on first use.
 """
 
 from __future__ import annotations
