@@ -45,6 +45,7 @@ from fsaavn_jax.audio.spectrogram import num_stft_frames, spectrogram_shape
 from fsaavn_jax.audio.tap_bank import resolve_render_chunk
 from fsaavn_jax.data import load as load_data
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
+from fsaavn_jax.machine import cpu_description
 from fsaavn_jax.scenes.sets import SAMPLE_RATE, load_procedural
 
 
@@ -156,13 +157,8 @@ def bench_truncated(bank, taps, approx, batch, repeats):
 
 
 def machine(args):
-    cpu = "?"
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return {"bench": "machine", "argv": sys.argv[1:], "flags": vars(args), "host": platform.node(), "cpu": cpu,
+    return {"bench": "machine", "argv": sys.argv[1:], "flags": vars(args), "host": platform.node(),
+            "cpu": cpu_description(),
             "cores": os.cpu_count(), "loadavg": [round(x, 2) for x in os.getloadavg()], "jax": jax.__version__,
             "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()]}
 

@@ -81,6 +81,7 @@ from fsaavn_jax.audio.procedural_table import procedural_host_table
 from fsaavn_jax.audio.tap_bank import procedural_tap_bank
 from fsaavn_jax.data import load as load_data
 from fsaavn_jax.envs import AVNavEnv, EnvConfig
+from fsaavn_jax.machine import cpu_description
 from fsaavn_jax.memory import device_memory
 from fsaavn_jax.models.encoders import phase_chain_default
 from fsaavn_jax.models.policy import ActorCritic, apply_in_chunks
@@ -338,7 +339,7 @@ def bench_audio_ab(args, env, params_by_audio, policy, n):
         f"speedup_{kinds[1]}_over_{kinds[0]}_median_paired": round(statistics.median(
             b / o for b, o in zip(base, other)), 3),
         "load_average": os.getloadavg(), "peak_rss_mb": round(peak_rss_mb()), "backend": jax.default_backend(),
-        "jax": jax.__version__,
+        "cpu": cpu_description(), "jax": jax.__version__,
     }
 
 
@@ -441,6 +442,7 @@ def bench_one(args, env, params, policy, n, chunk, chain, peer, peer_results):
         "precision": policy.config.precision,
         "backend": jax.default_backend(),
         "devices": jax.device_count(),
+        "cpu": cpu_description(),
         "jax": jax.__version__,
     }
 

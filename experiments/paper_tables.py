@@ -55,6 +55,7 @@ import time
 from fsaavn_jax import process_claim
 from fsaavn_jax import protocol as protocols
 from fsaavn_jax.claims import claims_md
+from fsaavn_jax.machine import cpu_description
 from fsaavn_jax.results import eval_files, is_complete, row_dir, write_tables
 
 
@@ -200,7 +201,7 @@ def _merge_metrics(run_path: str, out: str) -> None:
 
 def _write_row_json(proto, row, results_dir: str, cfg: dict, walls: dict) -> None:
     """row.json: the row, its training config, and the wall-clock of each sitting's part
-    (``walls``: seed -> {"train_s", "eval_s"}, or "all" for a row trained in one program)."""
+    (``walls``: seed -> {"train_s", "eval_s", "cpu"}, or "all" for a row trained in one program)."""
     out = row_dir(results_dir, row)
     path = os.path.join(out, "row.json")
     parts = {}
@@ -299,7 +300,8 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
             t1 = time.perf_counter()
             for i in seed_indices:
                 _evaluate(proto, row, run_path, i, trials, out, progress)
-            wall = {"train_s": round(t1 - t0, 1), "eval_s": round(time.perf_counter() - t1, 1)}
+            wall = {"train_s": round(t1 - t0, 1), "eval_s": round(time.perf_counter() - t1, 1),
+                    "cpu": cpu_description()}  # rates differ up to 2x between machines of one size
             if deadline is not None:
                 pace.observe(expected, time.perf_counter() - t0, fraction)
             with _row_lock(runs_dir, row):
