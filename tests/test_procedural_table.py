@@ -251,11 +251,15 @@ def test_processes_side_by_side_build_different_scenes(small, tmp_path, monkeypa
     scenes = [ps, ss.subscene(ps, 7)]
     names, clips = split_clips("telephone", "train", ps.scene.sample_rate)
     kw = dict(dtype="float16", cache_dir=tmp_path)
-    held = pt._build_claim(scenes[0], clips, names, "float16", tmp_path)
+
+    def build_claim(scene):
+        return pt._build_claim(pt._cache_entries(scene, clips, names, "float16", tmp_path)[1])
+
+    held = build_claim(scenes[0])
     assert isinstance(held, str) and held.endswith(".building")
     with open(held, "w") as fh:
         fh.write("1")  # pid 1 is alive on any machine: another process is building scene 0
-    assert pt._build_claim(scenes[0], clips, names, "float16", tmp_path) is False
+    assert build_claim(scenes[0]) is False
     waits, logs = [], []
 
     def the_other_process_finishes(seconds):
@@ -271,7 +275,7 @@ def test_processes_side_by_side_build_different_scenes(small, tmp_path, monkeypa
     for got, want in zip(tables, [pt.scene_table(p, clips, names, **kw) for p in scenes]):
         np.testing.assert_array_equal(got.values, want.values)
     assert not list(tmp_path.rglob("*.building"))
-    assert pt._build_claim(scenes[0], clips, names, "float16", tmp_path) is None  # cached: nothing to build
+    assert build_claim(scenes[0]) is None  # cached: nothing to build
 
     def no_wait(seconds):
         raise AssertionError("a dead process's claim should have been taken over")
@@ -281,7 +285,7 @@ def test_processes_side_by_side_build_different_scenes(small, tmp_path, monkeypa
         f.unlink()
     dead = subprocess.Popen(["true"])
     dead.wait()
-    stale = pt._build_claim(scenes[1], clips, names, "float16", tmp_path)
+    stale = build_claim(scenes[1])
     with open(stale, "w") as fh:
         fh.write(str(dead.pid))
     tables, _, report = pt.scene_tables(scenes, "telephone", "train", log=logs.append, **kw)

@@ -285,12 +285,12 @@ def scene_tables(scenes, sound_split: str, sound_subset: str, *, dtype: str = "u
         raise ValueError(f"the scenes have several sample rates: {sorted(rates)}")
     rate = rates.pop()
     names, clips = split_clips(sound_split, sound_subset, rate)
+    paths = [_cache_entries(p, clips, names, dtype, cache_dir)[1] for p in scenes]  # per scene, per sound
     if memory_check:
         est = estimate([p.scene.num_nodes for p in scenes], len(names), rate, dtype)
         # A build's working memory is needed only where a table is not in the cache (a second
         # training process beside a first one reads them all from it).
-        need_build = not use_cache or not all(path.exists() for p in scenes
-                                               for path in _cache_entries(p, clips, names, dtype, cache_dir)[1])
+        need_build = not use_cache or not all(path.exists() for scene_paths in paths for path in scene_paths)
         check_memory(est, need_build=need_build, log=log)
     report = BuildReport()
     tables: dict[int, SceneTable] = {}
@@ -298,7 +298,7 @@ def scene_tables(scenes, sound_split: str, sound_subset: str, *, dtype: str = "u
     while pending:
         deferred = []
         for i in pending:
-            claim = _build_claim(scenes[i], clips, names, dtype, cache_dir) if use_cache else None
+            claim = _build_claim(paths[i]) if use_cache else None
             if claim is False:  # another live process builds this table: read it once it is written
                 if i not in waiting:
                     log(f"{FLAG}: {scenes[i].scene.name}'s table is being built by another process; "
@@ -329,12 +329,12 @@ def _wait(seconds: float) -> None:
     time.sleep(seconds)  # a module function, so tests can stand in for the other process
 
 
-def _build_claim(ps, clips: np.ndarray, names: Sequence[str], dtype: str, cache_dir) -> str | bool | None:
-    """Before one scene's table is built: None when every sound's file is in the cache (nothing to
-    build), the path of this process's build claim, or False when another live process holds it.
-    Two training processes started together (one per core) on a machine without the cache then
-    build different scenes, each reading the other's from the cache, instead of both building all."""
-    paths = _cache_entries(ps, clips, names, dtype, cache_dir)[1]
+def _build_claim(paths: Sequence[Path]) -> str | bool | None:
+    """Before one scene's table is built, given its cache files (one per sound, ``_cache_entries``):
+    None when every one is in the cache (nothing to build), the path of this process's build claim,
+    or False when another live process holds it. Two training processes started together (one per
+    core) on a machine without the cache then build different scenes, each reading the other's from
+    the cache, instead of both building all."""
     if all(path.exists() for path in paths):
         return None
     claim = process_claim.claim(str(paths[0]) + ".building")
