@@ -13,7 +13,9 @@ from fsaavn_jax.audio.spectrogram_table import (
     SpectrogramTable,
     TableCacheError,
     build_scene_table,
+    accumulator,
     quantize,
+    quantize_per_clip,
     read_table,
     write_table,
 )
@@ -55,6 +57,22 @@ def test_quantize_rejects_unknown_dtypes_and_handles_silence():
         quantize(np.zeros(3), "int8")
     q, s = quantize(np.zeros((2, 2), np.float32), "uint8")
     assert s == 1.0 and not q.any()
+
+
+def test_quantize_per_clip_scales_each_sound_and_keeps_a_float16_table_in_place():
+    rng = np.random.default_rng(1)
+    out = accumulator((3, 4, 5), "float16")
+    assert out.dtype == np.float16 and accumulator((1,), "float32").dtype == np.float32
+    out[:] = rng.uniform(0, 1, out.shape) * np.array([1.0, 10.0, 0.0])[:, None, None]  # clip 2 silent
+    q, scale = quantize_per_clip(out, "uint8")
+    assert q.dtype == np.uint8 and q.shape == out.shape
+    np.testing.assert_allclose(scale, [float(out[0].max()) / 255, float(out[1].max()) / 255, 1.0], rtol=1e-6)
+    assert np.abs(q * scale[:, None, None] - out.astype(np.float32)).max() <= scale.max() / 2 + 1e-6
+    assert q[:2].max() == 255 and not q[2].any()
+    v, ones = quantize_per_clip(out, "float16")
+    assert v is out and np.all(ones == 1.0)  # no second copy of the table
+    with pytest.raises(ValueError, match="dtype must be one of"):
+        quantize_per_clip(out, "int8")
 
 
 def test_stack_pads_like_the_scene_bank_and_serves_under_vmap(data):

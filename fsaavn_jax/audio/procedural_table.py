@@ -63,7 +63,8 @@ from fsaavn_jax.audio.spectrogram_table import (
     SceneTable,
     SpectrogramTable,
     TableCacheError,
-    quantize,
+    accumulator,
+    quantize_per_clip,
     read_table,
     write_table,
 )
@@ -106,11 +107,12 @@ def estimate(num_nodes: Sequence[int], num_sounds: int, sample_rate: int, dtype:
     sizes = [int(n) for n in num_nodes]
     big = max(sizes)
     one = table_bytes(big, num_sounds, sample_rate, dtype)
-    # render_scene_table accumulates in float16 (float32 for float32 tables), then quantises each
-    # sound and stacks them: the work buffer plus two copies of the result at the peak.
+    # render_scene_table accumulates in float16 (float32 for float32 tables); a uint8 table is
+    # quantised into a second array beside it, a float table is the work buffer itself.
     work = table_bytes(big, num_sounds, sample_rate, "float32" if dtype == "float32" else "float16")
     return TableEstimate(resident=sum(table_bytes(n, num_sounds, sample_rate, dtype) for n in sizes),
-                         padded=len(sizes) * one, build=work + 2 * one, scenes=len(sizes), sounds=int(num_sounds),
+                         padded=len(sizes) * one, build=work + (one if dtype == "uint8" else 0),
+                         scenes=len(sizes), sounds=int(num_sounds),
                          dtype=dtype)
 
 
@@ -203,8 +205,7 @@ def render_scene_table(taps, num_nodes: int, *, scene_idx: int = 0, dtype: str =
     heading, source = np.pad(heading, (0, pad)), np.pad(source, (0, pad))
     render = jax.jit(jax.vmap(lambda bank, r, h, s, snd: bank.spectrogram(scene_idx, r, h, s, snd),
                               in_axes=(None, None, 0, 0, None)))
-    work_dtype = np.float32 if dtype == "float32" else np.float16  # as build_scene_table accumulates
-    out = np.zeros((m, n, NUM_HEADINGS, n, bins, frames, ears), work_dtype)
+    out = accumulator((m, n, NUM_HEADINGS, n, bins, frames, ears), dtype)  # as build_scene_table
     rows = range(n)
     if progress:
         from tqdm import tqdm
@@ -216,13 +217,7 @@ def render_scene_table(taps, num_nodes: int, *, scene_idx: int = 0, dtype: str =
                                                     jnp.asarray(source[i:i + batch]), np.int32(j)))
                                   for i in range(0, pairs + pad, batch)])[:pairs]
             out[j, r] = row.reshape(NUM_HEADINGS, n, bins, frames, ears)
-    values, scales = [], []
-    for j in range(m):
-        q, sc = quantize(out[j], dtype)
-        values.append(q)
-        scales.append(sc)
-    del out
-    return np.stack(values), np.asarray(scales, np.float32)
+    return quantize_per_clip(out, dtype)
 
 
 _BUILDER = render_scene_table  # what the cache key hashes (tests replace the module attribute)

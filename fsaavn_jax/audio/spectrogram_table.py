@@ -96,6 +96,27 @@ def quantize(values: np.ndarray, dtype: str) -> tuple[np.ndarray, np.float32]:
     return values.astype(dtype, copy=False), np.float32(1.0)
 
 
+def accumulator(shape: tuple[int, ...], dtype: str) -> np.ndarray:
+    """Zeros f16[shape] (f32 for float32 tables) in which a builder gathers a table before
+    ``quantize_per_clip``: the uint8 scale needs the table's maximum, known only at the end, and
+    float16 holds the spectrograms to ``max/2048`` at half float32's memory."""
+    return np.zeros(shape, np.float32 if dtype == "float32" else np.float16)
+
+
+def quantize_per_clip(out: np.ndarray, dtype: str) -> tuple[np.ndarray, np.ndarray]:
+    """f[M, ...] -> (values [M, ...] of ``dtype``, scale f32[M]): ``quantize`` per clip, one scale
+    per sound. A float table is ``out`` itself where the accumulator already has its dtype (no
+    second copy of a table of several GB); a uint8 one is filled clip by clip."""
+    if dtype == "uint8":
+        values = np.empty(out.shape, np.uint8)
+        scales = np.empty(out.shape[0], np.float32)
+        for j in range(out.shape[0]):
+            values[j], scales[j] = quantize(out[j], dtype)
+        return values, scales
+    quantize(out[:0], dtype)  # the dtype check
+    return out.astype(dtype, copy=False), np.ones(out.shape[0], np.float32)
+
+
 def build_scene_table(
     rir_rows: Callable[[int], np.ndarray],
     num_nodes: int,
@@ -131,10 +152,7 @@ def build_scene_table(
     fft_len = fft_length(t)
     bins, frames, _ = spectrogram_shape(t)
     clip_spec = jnp.fft.rfft(jnp.asarray(clips), n=fft_len, axis=-1)  # c64[M, L']
-    # Accumulate in float16 (or float32 when asked) before the final quantisation: the uint8 scale
-    # needs the table's maximum, known only at the end.
-    work_dtype = np.float32 if dtype == "float32" else np.float16
-    out = np.zeros((m, n, NUM_HEADINGS, n, bins, frames, 2), work_dtype)
+    out = accumulator((m, n, NUM_HEADINGS, n, bins, frames, 2), dtype)
     rows = range(n)
     if progress:
         from tqdm import tqdm
@@ -156,13 +174,7 @@ def build_scene_table(
                 s = np.asarray(_spectrograms(spec, clip_spec[j], t, fft_len))[:k]
                 h, src = np.divmod(np.arange(i, i + k), n)
                 out[j, r, h, src] = s
-    values, scales = [], []
-    for j in range(m):
-        q, sc = quantize(out[j], dtype)
-        values.append(q)
-        scales.append(sc)
-    del out
-    return np.stack(values), np.asarray(scales, np.float32)
+    return quantize_per_clip(out, dtype)
 
 
 # --------------------------------------------------------------------------------------- cache
