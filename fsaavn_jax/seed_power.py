@@ -72,8 +72,6 @@ def seeds_needed(diff: float, sd: float, target: float = TARGET_POWER, level: fl
                  most: int = MOST_SEEDS) -> int | None:
     """The fewest seeds per row (at least 2) at which ``power(diff, sd, n) >= target``; None if
     more than ``most`` (a zero difference is never resolved)."""
-    if diff == 0.0 and sd > 0.0:
-        return None
     if power(diff, sd, most, level) < target:
         return None
     lo, hi = 2, most  # power rises with n: bisect for the first n that reaches the target
@@ -120,12 +118,18 @@ class Plan:
 def plans(protocol: Protocol, tables: Sequence[str], results_dir: str) -> list[Plan]:
     """A ``Plan`` for every claimed row and rival of the paper's claims (the literal Eq. 1) in
     ``tables`` where both rows have at least 2 seeds."""
-    out = []
+    out, values = [], {}
+
+    def seeds_of(row: Row, metric: str) -> list[float]:
+        if row.key not in values:  # each row's eval files read once, not once per metric and claim
+            values[row.key] = row_values(results_dir, row)
+        return values[row.key].get(metric, [])
+
     for claim in (c for c in CLAIMS if c.table in tables and c.key in ("fsa-best", "depth-best", "cnn-best")):
         for j in judge(protocol, claim, results_dir):
-            mine = row_values(results_dir, j.claimed).get(j.metric, [])
+            mine = seeds_of(j.claimed, j.metric)
             for d in j.diffs:
-                theirs = row_values(results_dir, d.rival).get(j.metric, [])
+                theirs = seeds_of(d.rival, j.metric)
                 sd = pooled_sd(mine, theirs)
                 if math.isnan(sd):
                     continue
