@@ -1,5 +1,5 @@
-"""The values the paper reports in its Table 1 (depth and sound, mean over its 5 seeds), to set
-this project's results beside them.
+"""The values the paper reports in its Table 1 (depth and sound; "averaged over 5 trials", its
+Sec. 5 says, "5 test runs" its appendix captions), to set this project's results beside them.
 
 Transcribed from the paper's Table 1 ("Overall performance comparison (STDEV <= 0.01) using depth
 and sound input"): per row, per (family, sound split), (SPLT, SSPLT, SRT). The keys are the
