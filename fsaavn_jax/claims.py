@@ -182,12 +182,16 @@ def _fmt_diff(claim: Claim, d: Difference) -> str:
 
 
 def claims_md(protocol: Protocol, tables: Sequence[str], results_dir: str) -> str:
-    """The claims of ``tables`` as a markdown table: one line per claim, group and metric."""
+    """The claims of ``tables`` as a markdown table: one line per claim, group and metric; "" where
+    ``tables`` hold no claim (the controls)."""
+    claims = [c for c in CLAIMS if c.table in tables]
+    if not claims:
+        return ""
     lines = [f"**The paper's claims** ({protocol.name} protocol): claimed row minus each rival, difference of seed "
              "means with Welch's 95 % interval; `better`/`worse` where the interval excludes 0 (fsaavn_jax/claims.py). "
              f"A claim stays open until each of its rows has {protocol.seeds} seeds.", "",
              "| claim | column | metric | verdict | claimed row minus rival |", "|---|---|---|---|---|"]
-    for claim in (c for c in CLAIMS if c.table in tables):
+    for claim in claims:
         for j in judge(protocol, claim, results_dir):
             column = column_label(j.claimed.env, j.claimed.split)
             if claim.table == "table2":

@@ -158,7 +158,7 @@ def write_tables(protocol: Protocol, tables: Sequence[str], results_dir: str, se
             parts += [table_md(protocol, t, results_dir, metrics=ALL_METRICS), ""]
         elif has_metrics(protocol, t, results_dir, CMHM_METRIC_NAMES):
             parts += [table_md(protocol, t, results_dir, metrics=CMHM_METRIC_NAMES), ""]
-    for section in sections:
+    for section in filter(None, sections):  # "" where a section has nothing for these tables
         parts += [section, ""]
     text = "\n".join(parts)
     os.makedirs(results_dir, exist_ok=True)

@@ -37,6 +37,7 @@ from fsaavn_jax.results import LEVEL, column_label, row_values
 
 TARGET_POWER = 0.8  # the usual planning figure: a real difference found 4 times in 5
 MOST_SEEDS = 1000  # seeds_needed gives up above this (None: effectively not resolvable)
+PLANNED = ("fsa-best", "depth-best", "cnn-best")  # the claims planned: the literal Eq. 1 row against its rivals
 
 
 def pooled_sd(a: Sequence[float], b: Sequence[float]) -> float:
@@ -125,7 +126,7 @@ def plans(protocol: Protocol, tables: Sequence[str], results_dir: str) -> list[P
             values[row.key] = row_values(results_dir, row)
         return values[row.key].get(metric, [])
 
-    for claim in (c for c in CLAIMS if c.table in tables and c.key in ("fsa-best", "depth-best", "cnn-best")):
+    for claim in (c for c in CLAIMS if c.table in tables and c.key in PLANNED):
         for j in judge(protocol, claim, results_dir):
             mine = seeds_of(j.claimed, j.metric)
             for d in j.diffs:
@@ -147,7 +148,10 @@ def _seeds(n: int | None) -> str:
 
 
 def seeds_md(protocol: Protocol, tables: Sequence[str], results_dir: str) -> str:
-    """The ``plans`` of ``tables`` as a markdown table (fsaavn_jax/seed_power.py)."""
+    """The ``plans`` of ``tables`` as a markdown table (fsaavn_jax/seed_power.py); "" where ``tables``
+    hold none of the claims it plans for (the controls)."""
+    if not any(c.table in tables and c.key in PLANNED for c in CLAIMS):
+        return ""
     lines = [f"**Seeds to resolve the claims** ({protocol.name} protocol): for the claimed row and each rival, the "
              f"pooled seed deviation of the two; the smallest difference {protocol.seeds} seeds per row find with "
              f"power {TARGET_POWER:.0%} (two-sided t-test, 95 %); the seeds per row that power needs for the "

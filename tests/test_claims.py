@@ -76,6 +76,7 @@ def test_fsa_claim_on_stored_seeds(tmp_path):
     srt = next(j for j in judge(p, claim, str(tmp_path)) if j.claimed.split == "telephone" and j.metric == "SRT")
     assert srt.verdict == "not reproduced" and srt.missing == (rivals[1],)  # Concat, complete, settles it
     text = claims_md(p, ["table1"], str(tmp_path))
+    assert claims_md(p, ["controls"], str(tmp_path)) == ""  # the controls claim nothing
     line = next(t for t in text.splitlines() if "Replica Telephone | SRT" in t)
     assert "| not reproduced |" in line and "SoundSpaces (Concat) -0.103" in line and "worse" in line
     _store(tmp_path, rivals[0], [0.40, 0.45, 0.50])  # Concat behind again: the one short rival keeps it open

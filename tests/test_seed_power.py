@@ -81,6 +81,7 @@ def _store(results_dir, row, values):
 def test_seeds_table_on_stored_seeds(tmp_path):
     p = protocols.get("cpu")
     assert "no claimed row and rival have 2 seeds" in seeds_md(p, ["table1"], str(tmp_path))
+    assert seeds_md(p, ["controls"], str(tmp_path)) == ""  # no claim there: no section at all
     unheard = [r for r in p.rows("table1") if r.split == "unheard"]
     fsa = next(r for r in unheard if r.agent == "fsaavn" and r.fusion == "fsa")
     concat = next(r for r in unheard if r.agent == "fsaavn" and r.fusion == "concat")

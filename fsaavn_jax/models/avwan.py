@@ -133,6 +133,16 @@ class WaypointNetConfig:
         """The GRU's input width: three branches of ``hidden_size`` in both policies."""
         return 3 * self.hidden_size
 
+    def zero_obs(self, t: int, b: int) -> dict[str, jax.Array]:
+        """Zero observations [t, b, ...] of the keys both policies read: ``spectrogram`` f32[t,b,65,F,2],
+        ``gm`` f32[t,b,G,G,2] and ``action_map`` f32[t,b,M,M,1], all ones (every cell selectable)."""
+        m = self.action_map_size
+        return {
+            "spectrogram": jnp.zeros((t, b) + self.audio_shape, jnp.float32),
+            "gm": jnp.zeros((t, b, self.gm_size, self.gm_size, 2), jnp.float32),
+            "action_map": jnp.ones((t, b, m, m, 1), jnp.float32),
+        }
+
 
 @dataclasses.dataclass(frozen=True)
 class AVWaNConfig(WaypointNetConfig):
@@ -186,15 +196,10 @@ class AVWaNPolicy(nn.Module):
         return ScannedGRU.initialize_carry(batch, hidden_size)
 
     def dummy_obs(self, t: int = 1, b: int = 1) -> dict[str, jax.Array]:
-        """Zero observations [t, b, ...] with the keys this policy reads (the centre cell selectable)."""
+        """Zero observations [t, b, ...] with the keys this policy reads: ``WaypointNetConfig.zero_obs``
+        and the acoustic map ``am`` f32[t,b,A,A,1]."""
         c = self.config
-        m = c.action_map_size
-        return {
-            "spectrogram": jnp.zeros((t, b) + c.audio_shape, jnp.float32),
-            "gm": jnp.zeros((t, b, c.gm_size, c.gm_size, 2), jnp.float32),
-            "am": jnp.zeros((t, b, c.am_size, c.am_size, 1), jnp.float32),
-            "action_map": jnp.ones((t, b, m, m, 1), jnp.float32),
-        }
+        return {**c.zero_obs(t, b), "am": jnp.zeros((t, b, c.am_size, c.am_size, 1), jnp.float32)}
 
     def init_variables(self, key: jax.Array, batch: int = 1):
         """{"params": ...} from zero observations (``ppo.make_train``'s init)."""

@@ -60,6 +60,7 @@ from fsaavn_jax.envs.maps import mean_pool  # the map's pooling (MapConfig.gm_po
 from .encoders import Conv2D, cnn_output_hw, visual_input
 from .gru import ScannedGRU
 from .initializers import orthogonal, soundspaces_kaiming
+from .policy import dummy_obs  # reads only audio_shape, visual_shape and modality
 
 # (features, (kh, kw), (sh, sw), transposed) of each layer; every layer is followed by a ReLU.
 # "small": a spectrogram side below 30 (MP3D's 65 x 26), as the reference's branch.
@@ -392,19 +393,9 @@ class CMHMPolicy(nn.Module):
         return ScannedGRU.initialize_carry(batch, hidden_size)
 
     def dummy_obs(self, t: int = 1, b: int = 1) -> dict[str, jax.Array]:
-        """Zero observations [t, b, ...] with the keys this policy reads (the centre cell selectable)."""
-        c = self.config
-        m = c.action_map_size
-        obs = {
-            "spectrogram": jnp.zeros((t, b) + c.audio_shape, jnp.float32),
-            "gm": jnp.zeros((t, b, c.gm_size, c.gm_size, 2), jnp.float32),
-            "action_map": jnp.ones((t, b, m, m, 1), jnp.float32),
-        }
-        if c.modality in ("depth", "rgbd"):
-            obs["depth"] = jnp.zeros((t, b) + c.visual_shape + (1,), jnp.float32)
-        if c.modality in ("rgb", "rgbd"):
-            obs["rgb"] = jnp.zeros((t, b) + c.visual_shape + (3,), jnp.uint8)
-        return obs
+        """Zero observations [t, b, ...] with the keys this policy reads: ``WaypointNetConfig.zero_obs``
+        and the views of its modality as the step agents' (``policy.dummy_obs``)."""
+        return {**dummy_obs(self.config, t, b), **self.config.zero_obs(t, b)}
 
     def init_variables(self, key: jax.Array, batch: int = 1):
         """{"params": ...}, the decoder's included (``ppo.make_train``'s init)."""
