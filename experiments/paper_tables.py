@@ -20,7 +20,8 @@ Sittings that end, and machines that do not keep ``--runs``: with ``--separate-s
 row is its own run, evaluated and stored as soon as it is trained (seed k starts from the same key
 as in the vmapped program), so a sitting that ends loses at most one seed's training and the next
 one trains only the seeds still missing; a partly stored row shows its seed count in the tables'
-n column. ``--hours H`` starts only what the protocol's measured rates say ends within H hours;
+n column. ``--hours H`` starts only what the protocol's measured rates say ends within H hours, at the
+pace this CPU showed (the seeds stored from it, then this sitting's own; ``Pace``);
 a process pinned to one core (``taskset -c K``, below) plans with the protocol's one-core rates,
 as does ``--dry-run`` run under ``taskset``.
 
@@ -49,6 +50,7 @@ import fcntl
 import json
 import os
 import shutil
+import statistics
 import sys
 import time
 
@@ -60,13 +62,15 @@ from fsaavn_jax.results import eval_files, is_complete, row_dir, write_tables
 from fsaavn_jax.seed_power import seeds_md
 
 
-def plan(proto, rows, results_dir: str, separate_seeds: bool = False, one_core: bool = False) -> list[str]:
-    """The dry-run lines: each row, whether it is done, its env steps and expected wall-clock."""
+def plan(proto, rows, results_dir: str, separate_seeds: bool = False, one_core: bool = False,
+         pace: float = 1.0) -> list[str]:
+    """The dry-run lines: each row, whether it is done, its env steps and expected wall-clock (at
+    ``pace`` times the protocol's rates' wall-clock: ``Pace.from_results``)."""
     lines, total_s = [], 0.0
     for r in rows:
         done = is_complete(results_dir, r, proto.seeds)
-        s = 0.0 if done else expected_s(proto, r, len(seeds_to_train(proto, r, results_dir, separate_seeds)),
-                                        one_core)
+        s = 0.0 if done else pace * expected_s(proto, r, len(seeds_to_train(proto, r, results_dir, separate_seeds)),
+                                               one_core)
         total_s += s
         lines.append(f"  {'done ' if done else 'to do'}  {r.key:<48} {r.label:<46} "
                      f"{'-' if r.random else f'{proto.seeds} x {proto.env_steps(r):,}'} "
@@ -90,7 +94,8 @@ def plan(proto, rows, results_dir: str, separate_seeds: bool = False, one_core: 
                         for agent, r in proto.waypoint_decisions_per_s.items())
             + ", "
             f"and {proto.expected_eval_steps_per_s:.0f} evaluation env-steps/s (the rates "
-            "docs/results.md measured for this protocol on a 2-core CPU)"]
+            "docs/results.md measured for this protocol on a 2-core CPU)"
+            + ("" if pace == 1.0 else f", times {pace:.2f}: the pace of the seeds stored from this CPU")]
     return head + lines + tail
 
 
@@ -129,13 +134,35 @@ def trained_fraction(proto, row, run_path: str) -> float:
 class Pace:
     """How this sitting's machine compares with the protocol's rates: the wall-clock a part took
     over what ``expected_s`` planned for it, from the last part this process trained mostly
-    (at least half) in this sitting; 1 until one has. The rates were measured on other sittings'
-    machines, and a machine of the same size can be twice as slow (docs/results.md, session 16:
-    rendered seeds at 65 env-steps/s per core against 116-141), so ``--hours`` plans the parts that
-    follow at this factor and does not start a seed the sitting cannot finish."""
+    (at least half) in this sitting; until one has, the pace of the seeds stored from this CPU
+    (``from_results``), or 1. The rates were measured on other sittings' machines, and a machine of
+    the same size can be twice as slow (docs/results.md, session 16: rendered seeds at 65
+    env-steps/s per core against 116-141), so ``--hours`` plans at this factor and does not start a
+    seed the sitting cannot finish, the first one included."""
 
-    def __init__(self) -> None:
-        self.factor = 1.0
+    def __init__(self, factor: float = 1.0) -> None:
+        self.factor = factor
+
+    @classmethod
+    def from_results(cls, proto, rows, results_dir: str, cpu: str, one_core: bool) -> "Pace":
+        """The pace that earlier sittings measured on this CPU, for the first part a sitting plans:
+        the median of wall-clock over ``expected_s`` of the seeds of ``rows`` stored in ``results_dir``
+        whose row.json says they were trained on ``cpu`` (``machine.cpu_description``: the model and
+        how many CPUs the process had, so a pinned worker compares with pinned workers) and mostly
+        in their sitting (``resumed_from`` at most 0.5; walls written before that field were fresh
+        seeds), planned at the rates of ``one_core``; 1 where there are none. ``observe`` replaces
+        it with this sitting's own pace."""
+        ratios = []
+        for row in rows:
+            path = os.path.join(row_dir(results_dir, row), "row.json")
+            if row.random or not os.path.exists(path):
+                continue
+            with open(path) as fh:
+                walls = json.load(fh).get("walls", {})
+            for part, wall in walls.items():
+                if part != "all" and wall.get("cpu") == cpu and wall.get("resumed_from", 0.0) <= 0.5:
+                    ratios.append((wall["train_s"] + wall["eval_s"]) / expected_s(proto, row, 1, one_core))
+        return cls(statistics.median(ratios) if ratios else 1.0)
 
     def planned(self, expected_s: float) -> float:
         """s: ``expected_s`` at this machine's measured pace."""
@@ -146,6 +173,14 @@ class Pace:
         (mostly compile and evaluation) says little about the rate and is not counted."""
         if trained_fraction <= 0.5 and expected_s > 0:
             self.factor = actual_s / expected_s
+
+
+def stored_pace(proto, tables, results_dir: str, workers: int = 1) -> Pace:
+    """``Pace.from_results`` over every row of ``tables`` for this process or, with ``workers`` > 1
+    (the dry run of a ``--workers`` command), for the pinned workers it would start."""
+    one_core = one_core_process() or workers > 1
+    cpu = cpu_description(cpus=1 if workers > 1 else None)
+    return Pace.from_results(proto, protocols.unique_rows(proto, tables), results_dir, cpu, one_core)
 
 
 def seeds_to_train(proto, row, results_dir: str, separate_seeds: bool) -> list[int]:
@@ -280,15 +315,14 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
         parts = [("all", row.key, cfg, list(range(len(seeds))), proto.trials, len(seeds))]
     pace = Pace() if pace is None else pace
     for part, name, part_cfg, seed_indices, trials, trained_seeds in parts:
-        if deadline is not None:  # the plan reads the part's checkpoint: only when there is a deadline
-            fraction = trained_fraction(proto, row, os.path.join(runs_dir, name))
-            expected = expected_s(proto, row, trained_seeds, one_core_process(), fraction)
-            if time.perf_counter() + pace.planned(expected) > deadline:
-                what = "" if part == "all" else f" for seed {part}"
-                at = "" if pace.factor == 1.0 else f" at this sitting's pace ({pace.factor:.2f}x the protocol's rates)"
-                print(f"row {row.key}: expected to take {pace.planned(expected) / 3600:.1f} h{what}{at}, "
-                      "past --hours: not started", file=sys.stderr)
-                return
+        fraction = trained_fraction(proto, row, os.path.join(runs_dir, name))
+        expected = expected_s(proto, row, trained_seeds, one_core_process(), fraction)
+        if deadline is not None and time.perf_counter() + pace.planned(expected) > deadline:
+            what = "" if part == "all" else f" for seed {part}"
+            at = "" if pace.factor == 1.0 else f" at this CPU's pace ({pace.factor:.2f}x the protocol's rates)"
+            print(f"row {row.key}: expected to take {pace.planned(expected) / 3600:.1f} h{what}{at}, "
+                  "past --hours: not started", file=sys.stderr)
+            return
         claim = claim_part(runs_dir, name)
         if claim is None or (part != "all" and os.path.exists(os.path.join(out, f"eval-s{part}.json"))):
             if claim is not None:
@@ -302,7 +336,8 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
             for i in seed_indices:
                 _evaluate(proto, row, run_path, i, trials, out, progress)
             wall = {"train_s": round(t1 - t0, 1), "eval_s": round(time.perf_counter() - t1, 1),
-                    "cpu": cpu_description()}  # rates differ up to 2x between machines of one size
+                    "cpu": cpu_description(),  # rates differ up to 2x between machines of one size
+                    "resumed_from": round(fraction, 3)}  # Pace.from_results counts only fresh parts
             if deadline is not None:
                 pace.observe(expected, time.perf_counter() - t0, fraction)
             with _row_lock(runs_dir, row):
@@ -426,7 +461,8 @@ def main(argv=None) -> int:
     if args.hours is not None and args.hours <= 0:
         ap.error(f"--hours: must be positive, got {args.hours:g}")
     if args.dry_run:
-        print("\n".join(plan(proto, rows, results_dir, args.separate_seeds, one_core_process() or args.workers > 1)))
+        print("\n".join(plan(proto, rows, results_dir, args.separate_seeds, one_core_process() or args.workers > 1,
+                             stored_pace(proto, every, results_dir, args.workers).factor)))
         return 0
     code = 0
     if args.workers > 1:
@@ -436,7 +472,10 @@ def main(argv=None) -> int:
     elif not args.tables_only:
         t0 = time.perf_counter()
         deadline = None if args.hours is None else t0 + args.hours * 3600
-        pace = Pace()
+        pace = stored_pace(proto, every, results_dir)
+        if pace.factor != 1.0:
+            print(f"pace: the seeds stored from this CPU ({cpu_description()}) took {pace.factor:.2f}x the "
+                  "protocol's rates; --hours plans at that until a part of this sitting ends", file=sys.stderr)
         for r in rows:
             if is_complete(results_dir, r, proto.seeds):
                 print(f"row {r.key}: complete in {results_dir}, skipped", file=sys.stderr)

@@ -14,11 +14,11 @@ import os
 VECTOR_EXTENSIONS = ("amx_tile", "avx512_bf16", "avx512f", "avx2", "avx", "sse4_2")
 
 
-def cpu_description(cpuinfo: str = "/proc/cpuinfo") -> str:
+def cpu_description(cpuinfo: str = "/proc/cpuinfo", cpus: int | None = None) -> str:
     """e.g. "AMD EPYC (family 23 model 1, avx2, 1 of 2 CPUs)": the CPUs this process may use (one
-    when pinned, ``taskset -c K``) of the machine's; "unknown CPU (...)" where ``cpuinfo`` cannot
-    be read (not Linux)."""
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    when pinned, ``taskset -c K``; ``cpus`` to describe a process that would have that many) of the
+    machine's; "unknown CPU (...)" where ``cpuinfo`` cannot be read (not Linux)."""
+    usable = cpus or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count())
     cpus = f"{usable} of {os.cpu_count()} CPUs"
     fields: dict[str, str] = {}
     try:

@@ -287,8 +287,42 @@ def test_hours_plans_at_the_pace_this_sitting_measured(tmp_path, experiment, cap
     paper_tables.run_row(p, row, results, runs, progress=False, separate_seeds=True,
                          deadline=time.perf_counter() + 1.5 * expected, pace=pace)
     err = capsys.readouterr().err
-    assert f"row {row.key}: expected to take" in err and "at this sitting's pace (2.00x" in err
+    assert f"row {row.key}: expected to take" in err and "at this CPU's pace (2.00x" in err
     assert not os.path.exists(runs)  # nothing claimed, nothing trained
+
+
+def test_hours_plans_the_first_seed_at_the_pace_stored_from_this_cpu(tmp_path, experiment):
+    """The seeds stored from this CPU set the pace before any part of the sitting ends: the median
+    over fresh seeds of wall-clock / plan; other CPUs' seeds and seeds resumed past half are not
+    counted; with none the pace is 1. The dry run's wall-clock is planned at it."""
+    import json
+
+    from fsaavn_jax.results import row_dir
+
+    paper_tables = experiment("paper_tables")
+    cpu = protocols.get("cpu")
+    rows = [r for r in cpu.rows("table1") if r.split == "unheard" and r.agent == "fsaavn"][:2]
+    here, other = "AMD EPYC (family 23 model 1, avx2, 1 of 2 CPUs)", "Intel Xeon (family 6 model 143, amx, 1 of 2 CPUs)"
+    plans = [paper_tables.expected_s(cpu, r, 1, one_core=True) for r in rows]
+    walls = [{"0": {"train_s": 1.5 * plans[0] - 100, "eval_s": 100, "cpu": here},  # ratio 1.5 (older wall: fresh)
+              "1": {"train_s": 9 * plans[0], "eval_s": 0, "cpu": other}},  # another CPU
+             {"0": {"train_s": 2.5 * plans[1], "eval_s": 0, "cpu": here, "resumed_from": 0.0},
+              "1": {"train_s": 3.0 * plans[1], "eval_s": 0, "cpu": here, "resumed_from": 0.2},
+              "2": {"train_s": 0.1 * plans[1], "eval_s": 0, "cpu": here, "resumed_from": 0.9}}]  # resumed: not counted
+    results = str(tmp_path)
+    assert paper_tables.Pace.from_results(cpu, rows, results, here, one_core=True).factor == 1.0  # nothing stored
+    for row, w in zip(rows, walls):
+        os.makedirs(row_dir(results, row))
+        with open(os.path.join(row_dir(results, row), "row.json"), "w") as fh:
+            json.dump({"walls": w}, fh)
+    assert paper_tables.Pace.from_results(cpu, rows, results, here, one_core=True).factor == pytest.approx(2.5)
+    assert paper_tables.Pace.from_results(cpu, rows, results, other, one_core=True).factor == pytest.approx(9.0)
+    assert paper_tables.Pace.from_results(cpu, rows, results, "no such CPU", one_core=True).factor == 1.0
+    slow = paper_tables.plan(cpu, rows, results, separate_seeds=True, one_core=True, pace=2.5)
+    assert "times 2.50: the pace of the seeds stored from this CPU" in slow[-1]
+    todo = [line for line in slow if line.lstrip().startswith("to do")]
+    assert [line.rsplit("~", 1)[1] for line in todo] == [  # 3 seeds each to train: no eval file stored
+        f"{2.5 * paper_tables.expected_s(cpu, r, 3, one_core=True) / 3600:.1f} h" for r in rows]
 
 
 def test_workers_run_the_command_once_per_cpu_each_pinned(tmp_path, experiment, capsys):
