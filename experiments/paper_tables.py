@@ -160,8 +160,9 @@ class Pace:
             with open(path) as fh:
                 walls = json.load(fh).get("walls", {})
             for part, wall in walls.items():
-                if part != "all" and wall.get("cpu") == cpu and wall.get("resumed_from", 0.0) <= 0.5:
-                    ratios.append((wall["train_s"] + wall["eval_s"]) / expected_s(proto, row, 1, one_core))
+                resumed = wall.get("resumed_from", 0.0)
+                if part != "all" and wall.get("cpu") == cpu and resumed <= 0.5:  # over the training it had left
+                    ratios.append((wall["train_s"] + wall["eval_s"]) / expected_s(proto, row, 1, one_core, resumed))
         return cls(statistics.median(ratios) if ratios else 1.0)
 
     def planned(self, expected_s: float) -> float:

@@ -307,7 +307,8 @@ def test_hours_plans_the_first_seed_at_the_pace_stored_from_this_cpu(tmp_path, e
     walls = [{"0": {"train_s": 1.5 * plans[0] - 100, "eval_s": 100, "cpu": here},  # ratio 1.5 (older wall: fresh)
               "1": {"train_s": 9 * plans[0], "eval_s": 0, "cpu": other}},  # another CPU
              {"0": {"train_s": 2.5 * plans[1], "eval_s": 0, "cpu": here, "resumed_from": 0.0},
-              "1": {"train_s": 3.0 * plans[1], "eval_s": 0, "cpu": here, "resumed_from": 0.2},
+              "1": {"train_s": 3.0 * paper_tables.expected_s(cpu, rows[1], 1, one_core=True, trained_fraction=0.2),
+                    "eval_s": 0, "cpu": here, "resumed_from": 0.2},  # planned for the 80 % it had left
               "2": {"train_s": 0.1 * plans[1], "eval_s": 0, "cpu": here, "resumed_from": 0.9}}]  # resumed: not counted
     results = str(tmp_path)
     assert paper_tables.Pace.from_results(cpu, rows, results, here, one_core=True).factor == 1.0  # nothing stored
