@@ -19,7 +19,7 @@ def cpu_description(cpuinfo: str = "/proc/cpuinfo", cpus: int | None = None) -> 
     when pinned, ``taskset -c K``; ``cpus`` to describe a process that would have that many) of the
     machine's; "unknown CPU (...)" where ``cpuinfo`` cannot be read (not Linux)."""
     usable = cpus or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count())
-    cpus = f"{usable} of {os.cpu_count()} CPUs"
+    share = f"{usable} of {os.cpu_count()} CPUs"
     fields: dict[str, str] = {}
     try:
         with open(cpuinfo) as fh:
@@ -31,8 +31,8 @@ def cpu_description(cpuinfo: str = "/proc/cpuinfo", cpus: int | None = None) -> 
     except OSError:
         pass
     if "model name" not in fields:
-        return f"unknown CPU ({cpus})"
+        return f"unknown CPU ({share})"
     flags = set(fields.get("flags", "").split())
     ext = next((e for e in VECTOR_EXTENSIONS if e in flags), "no vector extension listed")
     return (f"{fields['model name']} (family {fields.get('cpu family', '?')} model {fields.get('model', '?')}, "
-            f"{ext}, {cpus})")
+            f"{ext}, {share})")

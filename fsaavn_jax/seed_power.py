@@ -116,6 +116,11 @@ class Plan:
     seeds_for_paper: int | None
 
 
+def planned_claims(tables: Sequence[str]) -> list[Claim]:
+    """The claims of ``tables`` that ``plans`` plans for (``PLANNED``)."""
+    return [c for c in CLAIMS if c.table in tables and c.key in PLANNED]
+
+
 def plans(protocol: Protocol, tables: Sequence[str], results_dir: str) -> list[Plan]:
     """A ``Plan`` for every claimed row and rival of the paper's claims (the literal Eq. 1) in
     ``tables`` where both rows have at least 2 seeds."""
@@ -126,7 +131,7 @@ def plans(protocol: Protocol, tables: Sequence[str], results_dir: str) -> list[P
             values[row.key] = row_values(results_dir, row)
         return values[row.key].get(metric, [])
 
-    for claim in (c for c in CLAIMS if c.table in tables and c.key in PLANNED):
+    for claim in planned_claims(tables):
         for j in judge(protocol, claim, results_dir):
             mine = seeds_of(j.claimed, j.metric)
             for d in j.diffs:
@@ -150,7 +155,7 @@ def _seeds(n: int | None) -> str:
 def seeds_md(protocol: Protocol, tables: Sequence[str], results_dir: str) -> str:
     """The ``plans`` of ``tables`` as a markdown table (fsaavn_jax/seed_power.py); "" where ``tables``
     hold none of the claims it plans for (the controls)."""
-    if not any(c.table in tables and c.key in PLANNED for c in CLAIMS):
+    if not planned_claims(tables):
         return ""
     lines = [f"**Seeds to resolve the claims** ({protocol.name} protocol): for the claimed row and each rival, the "
              f"pooled seed deviation of the two; the smallest difference {protocol.seeds} seeds per row find with "
