@@ -86,15 +86,24 @@ CLAIMS = (
 
 @dataclasses.dataclass(frozen=True)
 class Difference:
-    """claimed - rival on one metric: the difference of seed means and its Welch interval."""
+    """claimed - rival on one metric: the two rows' seed values, the difference of their means and
+    its Welch interval."""
 
     rival: Row
-    n_claimed: int
-    n_rival: int
+    mine: tuple[float, ...]  # the claimed row's seeds
+    theirs: tuple[float, ...]  # the rival's
     diff: float
     low: float  # nan when either row has fewer than 2 seeds
     high: float
     complete: bool = False  # both rows have the protocol's seeds
+
+    @property
+    def n_claimed(self) -> int:
+        return len(self.mine)
+
+    @property
+    def n_rival(self) -> int:
+        return len(self.theirs)
 
     @property
     def outcome(self) -> str:
@@ -169,7 +178,7 @@ def judge(protocol: Protocol, claim: Claim, results_dir: str, metrics: Sequence[
                 theirs = values[r.key].get(m, [])
                 if mine and theirs:
                     full = min(len(mine), len(theirs)) >= protocol.seeds
-                    diffs.append(Difference(r, len(mine), len(theirs), *welch_interval(mine, theirs), complete=full))
+                    diffs.append(Difference(r, tuple(mine), tuple(theirs), *welch_interval(mine, theirs), complete=full))
             out.append(Judgement(claim, claimed, m, tuple(diffs), verdict(diffs, not missing), missing))
     return out
 

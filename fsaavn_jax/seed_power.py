@@ -33,7 +33,7 @@ from scipy import optimize, stats
 from fsaavn_jax import paper_table1
 from fsaavn_jax.claims import CLAIMS, Claim, judge
 from fsaavn_jax.protocol import Protocol, Row
-from fsaavn_jax.results import LEVEL, column_label, row_values
+from fsaavn_jax.results import LEVEL, column_label
 
 TARGET_POWER = 0.8  # the usual planning figure: a real difference found 4 times in 5
 MOST_SEEDS = 1000  # seeds_needed gives up above this (None: effectively not resolvable)
@@ -124,25 +124,17 @@ def planned_claims(tables: Sequence[str]) -> list[Claim]:
 def plans(protocol: Protocol, tables: Sequence[str], results_dir: str) -> list[Plan]:
     """A ``Plan`` for every claimed row and rival of the paper's claims (the literal Eq. 1) in
     ``tables`` where both rows have at least 2 seeds."""
-    out, values = [], {}
-
-    def seeds_of(row: Row, metric: str) -> list[float]:
-        if row.key not in values:  # each row's eval files read once, not once per metric and claim
-            values[row.key] = row_values(results_dir, row)
-        return values[row.key].get(metric, [])
-
+    out = []
     for claim in planned_claims(tables):
         for j in judge(protocol, claim, results_dir):
-            mine = seeds_of(j.claimed, j.metric)
             for d in j.diffs:
-                theirs = seeds_of(d.rival, j.metric)
-                sd = pooled_sd(mine, theirs)
+                sd = pooled_sd(d.mine, d.theirs)
                 if math.isnan(sd):
                     continue
                 a = paper_table1.reported_for(j.claimed, j.metric)
                 b = paper_table1.reported_for(d.rival, j.metric)
                 paper = None if a is None or b is None else round(a - b, 6)
-                out.append(Plan(claim, j.claimed, d.rival, j.metric, len(mine), len(theirs), d.diff, sd,
+                out.append(Plan(claim, j.claimed, d.rival, j.metric, d.n_claimed, d.n_rival, d.diff, sd,
                                 detectable(sd, protocol.seeds), seeds_needed(d.diff, sd),
                                 paper, None if paper is None else seeds_needed(paper, sd)))
     return out

@@ -26,7 +26,8 @@ def test_welch_interval_is_scipys_unequal_variance_interval():
 
 
 def _diff(low, high, complete=True):
-    return Difference(Row("replica", "telephone", fusion="concat"), 3, 3, (low + high) / 2, low, high, complete)
+    seeds = (0.0, 0.0, 0.0)  # the verdict reads only the interval
+    return Difference(Row("replica", "telephone", fusion="concat"), seeds, seeds, (low + high) / 2, low, high, complete)
 
 
 def test_verdict_rules():
