@@ -99,10 +99,11 @@ def plan(proto, rows, results_dir: str, separate_seeds: bool = False, one_core: 
     return head + lines + tail
 
 
-def one_core_process() -> bool:
-    """Whether this process may run on one CPU only (``taskset -c K``), the cpu protocol's
-    one-process-per-core way: its rates are then ``Protocol.one_core_steps_per_s``."""
-    return hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) == 1
+def one_core_process(workers: int = 1) -> bool:
+    """Whether the training runs one process per CPU, the cpu protocol's way (its rates are then
+    ``Protocol.one_core_steps_per_s``): this process may run on one CPU only (``taskset -c K``), or
+    it starts ``workers`` > 1 processes, each pinned to one."""
+    return workers > 1 or (hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) == 1)
 
 
 def expected_s(proto, row, seeds: int, one_core: bool = False, trained_fraction: float = 0.0) -> float:
@@ -179,9 +180,8 @@ class Pace:
 def stored_pace(proto, tables, results_dir: str, workers: int = 1) -> Pace:
     """``Pace.from_results`` over every row of ``tables`` for this process or, with ``workers`` > 1
     (the dry run of a ``--workers`` command), for the pinned workers it would start."""
-    one_core = one_core_process() or workers > 1
     cpu = cpu_description(cpus=1 if workers > 1 else None)
-    return Pace.from_results(proto, protocols.unique_rows(proto, tables), results_dir, cpu, one_core)
+    return Pace.from_results(proto, protocols.unique_rows(proto, tables), results_dir, cpu, one_core_process(workers))
 
 
 def seeds_to_train(proto, row, results_dir: str, separate_seeds: bool) -> list[int]:
@@ -462,7 +462,7 @@ def main(argv=None) -> int:
     if args.hours is not None and args.hours <= 0:
         ap.error(f"--hours: must be positive, got {args.hours:g}")
     if args.dry_run:
-        print("\n".join(plan(proto, rows, results_dir, args.separate_seeds, one_core_process() or args.workers > 1,
+        print("\n".join(plan(proto, rows, results_dir, args.separate_seeds, one_core_process(args.workers),
                              stored_pace(proto, every, results_dir, args.workers).factor)))
         return 0
     code = 0
