@@ -57,13 +57,13 @@ from fsaavn_jax.audio import acoustics, head, spectrogram
 from fsaavn_jax.audio.acoustics import DEFAULT_TAPS, scene_acoustics
 from fsaavn_jax.audio.spectrogram import spectrogram_shape
 from fsaavn_jax.audio.spectrogram_table import (
-    DTYPES,
     NUM_HEADINGS,
     TABLE_VERSION,
     SceneTable,
     SpectrogramTable,
     TableCacheError,
     accumulator,
+    check_dtype,
     quantize_per_clip,
     read_table,
     write_table,
@@ -102,8 +102,7 @@ class TableEstimate:
 
 def estimate(num_nodes: Sequence[int], num_sounds: int, sample_rate: int, dtype: str = "uint8") -> TableEstimate:
     """The cost of the tables of scenes of ``num_nodes`` nodes for ``num_sounds`` sounds."""
-    if dtype not in DTYPES:
-        raise ValueError(f"dtype must be one of {DTYPES}, got {dtype!r}")
+    check_dtype(dtype)
     sizes = [int(n) for n in num_nodes]
     big = max(sizes)
     one = table_bytes(big, num_sounds, sample_rate, dtype)

@@ -78,10 +78,15 @@ def _spectrograms(rir_spec: jax.Array, clip_spec: jax.Array, num_samples: int, f
     return binaural_spectrogram(y)
 
 
-def quantize(values: np.ndarray, dtype: str) -> tuple[np.ndarray, np.float32]:
-    """(stored values, scale): ``values`` f[...] >= 0 as ``dtype``; decode as ``stored * scale``."""
+def check_dtype(dtype: str) -> None:
+    """Refuse a table dtype that is not one of ``DTYPES``."""
     if dtype not in DTYPES:
         raise ValueError(f"dtype must be one of {DTYPES}, got {dtype!r}")
+
+
+def quantize(values: np.ndarray, dtype: str) -> tuple[np.ndarray, np.float32]:
+    """(stored values, scale): ``values`` f[...] >= 0 as ``dtype``; decode as ``stored * scale``."""
+    check_dtype(dtype)
     if dtype == "uint8":
         top = float(np.max(values)) if values.size else 0.0
         scale = np.float32(top / 255.0) if top > 0 else np.float32(1.0)
@@ -113,7 +118,7 @@ def quantize_per_clip(out: np.ndarray, dtype: str) -> tuple[np.ndarray, np.ndarr
         for j in range(out.shape[0]):
             values[j], scales[j] = quantize(out[j], dtype)
         return values, scales
-    quantize(out[:0], dtype)  # the dtype check
+    check_dtype(dtype)
     return out.astype(dtype, copy=False), np.ones(out.shape[0], np.float32)
 
 

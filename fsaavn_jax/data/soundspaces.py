@@ -81,6 +81,7 @@ from fsaavn_jax.audio.spectrogram_table import (
     SpectrogramTable,
     TableCacheError,
     build_scene_table,
+    check_dtype,
     read_table,
     write_table,
 )
@@ -933,8 +934,7 @@ def _check_load_arguments(data_dir, env: str, split: str, sound_split: str, dtyp
         raise ValueError(f"split must be train, val or test, got {split!r}")
     if sound_split not in SPLIT_DIRS:
         raise ValueError(f"sound_split must be one of {sorted(SPLIT_DIRS)}, got {sound_split!r}")
-    if dtype not in DTYPES:
-        raise ValueError(f"dtype must be one of {DTYPES}, got {dtype!r}")
+    check_dtype(dtype)
     if on_bad_rir not in ("raise", "mask"):
         raise ValueError(f"on_bad_rir must be 'raise' or 'mask', got {on_bad_rir!r}")
     data_dir = Path(data_dir)
