@@ -1,6 +1,21 @@
 """Test-wide settings."""
 
-import jax
+import os
+
+# The tests check values, shapes and equivalences of small programs, and most of their time is XLA
+# compiling those programs. At LLVM's optimisation level 0 XLA compiles them several times faster
+# (AV-WaN's network init: 19.5 s -> 4.8 s of CPU on a first-generation EPYC) and the fast suite
+# takes 21.1 min there instead of 29.6 (README, "Tests"). It changes how LLVM optimises the code,
+# not what XLA asks it to compute (its CPU fast-math stays off), and the suite passes at both
+# levels (session 20 at 0, earlier sittings at the default). What runs long runs slower (the table builds of
+# test_procedural_table.py, about 2x). Benchmarks (experiments/) and the slow tests
+# (experiments/run_slow_tests.sh, FSAAVN_TEST_FULL_OPT=1) run at XLA's default level. It must be set
+# before jax starts its backend, which it does at the first computation, after this file is read.
+if os.environ.get("FSAAVN_TEST_FULL_OPT") != "1":
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+                               " --xla_llvm_disable_expensive_passes=true").strip()
+
+import jax  # noqa: E402
 import pytest
 
 
