@@ -21,6 +21,8 @@ import re
 import shutil
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 
 
@@ -151,9 +153,16 @@ class Checkpointer:
                 jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), like))
         try:
             with _QuietOrbax():
-                return self._manager.restore(int(update), args=args)
+                state = self._manager.restore(int(update), args=args)
         except Exception as e:  # noqa: BLE001 - orbax/TensorStore raise bare Exception, ValueError, UnicodeDecodeError, ...
             raise CheckpointError(f"checkpoint {self.path(update)} does not restore ({_reason(e)})") from e
+        if like is None:
+            return state
+        # orbax hands the arrays back committed to a device, and jit lowers committed arguments with
+        # sharding annotations: a resumed run would compile a program of its own. Uncommitted, as a
+        # fresh state comes out of jit, it runs the fresh run's program (one compilation, or a hit
+        # in a persistent compile cache). A data-parallel run shards the state after this.
+        return jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)), state)
 
     def restore_newest(self, like, updates=None, check=None, log=print):
         """(update, state) of the newest checkpoint among ``updates`` (default: all) that restores.

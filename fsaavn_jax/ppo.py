@@ -246,7 +246,11 @@ def make_train(ppo: PPOConfig, env: AVNavEnv, env_params, policy: ActorCritic) -
             variables = init_policy(policy, k_params, n_envs)  # also loads local ViT weights when given
         else:  # a baseline network (agents.py) builds its own zero observations
             variables = policy.init_variables(k_params, n_envs)
+        # A strong int32 step (TrainState.create's Python 0 comes out of jit weakly typed): a state
+        # restored from a checkpoint is strongly typed, and with equal types a resumed run's chunk is
+        # the fresh run's program (one compilation, a hit in a persistent compile cache).
         train_state = TrainState.create(apply_fn=policy.apply, params=variables["params"], tx=tx)
+        train_state = train_state.replace(step=jnp.zeros((), jnp.int32))
         obs, env_state = v_reset(jax.random.split(k_env, n_envs), env_params_of(hparams))
         return RunnerState(
             train_state=train_state,

@@ -86,6 +86,14 @@ def test_minibatches_must_hold_whole_environments():
         PPOConfig(num_envs=5, num_minibatches=2)
 
 
+def test_initial_state_has_the_types_of_a_restored_checkpoint(tiny):
+    """A checkpoint restores strongly typed arrays; a weakly typed leaf in the fresh state would
+    make a resumed run trace and compile a second chunk program."""
+    state = jax.eval_shape(tiny.init, jax.random.PRNGKey(0))
+    weak = [jax.tree_util.keystr(p) for p, x in jax.tree_util.tree_leaves_with_path(state) if x.weak_type]
+    assert not weak, weak
+
+
 def test_determinism_and_vmapped_seeds_and_hyperparameters_equal_separate_runs(tiny):
     from fsaavn_jax.ppo import Hyperparams, stack_hparams
 

@@ -20,6 +20,7 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -357,6 +358,19 @@ def test_inconsistent_checkpoint_is_skipped(tmp_path):
     assert train_mod._restore([ck], [None], [like], log=said.append)[0] == 2
     assert "its update counter is 3" in said[0]
     ck.close()
+
+
+def test_a_restored_state_lowers_to_the_fresh_states_program(tmp_path):
+    """Restored arrays are uncommitted like jit's outputs, so a resumed run compiles nothing new."""
+    fresh = jax.jit(lambda: _State(w=jnp.arange(6.0).reshape(2, 3), update=jnp.int32(4)))()
+    ck = Checkpointer(str(tmp_path))
+    ck.save(4, fresh)
+    restored = ck.restore(jax.eval_shape(lambda: fresh), 4)
+    ck.close()
+    assert not any(a.committed for a in jax.tree_util.tree_leaves(restored))
+    np.testing.assert_array_equal(restored.w, fresh.w)
+    step = jax.jit(lambda s: _State(w=s.w * 2, update=s.update + 1))
+    assert step.lower(restored).as_text() == step.lower(fresh).as_text()
 
 
 def test_no_checkpoint_restores_is_an_error_naming_each(tmp_path):
