@@ -23,10 +23,20 @@ import pytest
 def _scene_and_compile_caches_in_tmp(tmp_path_factory):
     """Generated scenes are cached under a temporary directory, never in the user's cache; and
     compiled programs too, so that tests which build the same training program again (resume,
-    interrupt) compile it once."""
+    interrupt, another file's smoke run) compile it once. The xdist workers share both folders
+    (their common temporary root): a scene or program one worker made, the other reads. Both are
+    safe to share: scene files are written atomically, and jax reads a compile-cache entry that
+    another worker is still writing as a miss (a warning, and it compiles)."""
     mp = pytest.MonkeyPatch()
-    mp.setenv("FSAAVN_CACHE", str(tmp_path_factory.mktemp("scene-cache")))
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("xla-cache")))
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = tmp_path_factory.getbasetemp().parent  # the run's folder above popen-gw0, popen-gw1
+        scenes, programs = root / "scene-cache", root / "xla-cache"
+        scenes.mkdir(exist_ok=True)
+        programs.mkdir(exist_ok=True)
+    else:
+        scenes, programs = tmp_path_factory.mktemp("scene-cache"), tmp_path_factory.mktemp("xla-cache")
+    mp.setenv("FSAAVN_CACHE", str(scenes))
+    jax.config.update("jax_compilation_cache_dir", str(programs))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     yield
