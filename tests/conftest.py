@@ -48,7 +48,6 @@ def experiment():
     """``experiment("paper_tables")``: a script of ``experiments/`` loaded as a module (the folder is
     not a package, and putting it on ``sys.path`` would leak into every other test)."""
     import importlib.util
-    import os
 
     folder = os.path.join(os.path.dirname(__file__), os.pardir, "experiments")
     loaded = {}
