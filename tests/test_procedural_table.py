@@ -76,6 +76,13 @@ def test_every_table_entry_is_the_tapbank_render(small, dtype):
     np.testing.assert_array_equal(a[0], got[int(idx[4][0]), int(idx[1][0]), int(idx[2][0]), int(idx[3][0])])
 
 
+@pytest.mark.parametrize("pairs,batch", [(1, 1), (32, 32), (64, 64), (65, 33), (200, 50), (4 * 83, 56)])
+def test_even_batch_renders_the_fewest_calls_with_the_least_padding(pairs, batch):
+    assert pt.even_batch(pairs) == batch
+    calls = -(-pairs // 64)
+    assert -(-pairs // batch) == calls and calls * batch - pairs < calls
+
+
 def test_table_matches_one_built_from_independent_numpy_rirs(small):
     """The builder renders with the TapBank; the independent path convolves each clip with the
     pair's numpy + scipy RIR (``soundspaces._procedural_rir_fn``) in ``build_scene_table``."""

@@ -219,6 +219,16 @@ def render_scene_table(taps, num_nodes: int, *, scene_idx: int = 0, dtype: str =
     return quantize_per_clip(out, dtype)
 
 
+def even_batch(pairs: int, most: int = 64) -> int:
+    """The batch for ``render_scene_table`` that splits ``pairs`` into as few calls of at most
+    ``most`` pairs as possible, all of about one size: the padding is then under one pair a call
+    instead of up to ``most - 1`` in all (the 8-node test scenes' 32 pairs rendered 32 of padding at
+    batch 64; a 50-node scene's 200, 56). Chosen by the caller, not inside the builder, whose source
+    is part of the tables' cache key: a cached table stays valid whatever batch built it."""
+    calls = -(-pairs // most)
+    return -(-pairs // calls)
+
+
 _BUILDER = render_scene_table  # what the cache key hashes (tests replace the module attribute)
 
 
@@ -251,8 +261,8 @@ def scene_table(ps, clips: np.ndarray, sound_names: Sequence[str], *, dtype: str
         t0 = time.perf_counter()
         taps = TapBank.stack([scene_acoustics(ps.plan, ps.scene)], clips[todo],
                              [sound_names[j] for j in todo])
-        values, scales = render_scene_table(taps, n, dtype=dtype, progress=progress,
-                                            desc=f"{ps.scene.name} spectrograms")
+        values, scales = render_scene_table(taps, n, dtype=dtype, batch=even_batch(NUM_HEADINGS * n),
+                                            progress=progress, desc=f"{ps.scene.name} spectrograms")
         report.build_seconds += time.perf_counter() - t0
         report.built += len(todo)
         report.spectrograms += len(todo) * n * NUM_HEADINGS * n
