@@ -16,6 +16,13 @@ cannot fit, or warns when it would take most of what is free. The factor and the
 were fitted to the peak RSS of the tiny preset on a CPU (below; docs/training.md, "Reliability");
 other networks and a GPU's allocator differ, so it is an estimate, meant to catch a
 ``--num-envs 100000`` before it allocates, not to plan a machine to the last gigabyte.
+
+The estimate cannot see what an encoder keeps for its backward pass beyond a multiple of its
+input: the ViT encoder resizes a 64 px view to 224 px and keeps 197 tokens x 12 blocks, and the
+cpu protocol's ViT row (600-sample minibatches) asked XLA for one 43.9 GB buffer while the
+estimate said 1.6 GB. So once the program is compiled, ``compiled_footprint`` reads the buffers
+XLA's buffer assignment gave it (``Compiled.memory_analysis()``: arguments, outputs, the peak of
+the temporaries) and ``check_memory`` is applied to that too, before the first update runs.
 """
 
 from __future__ import annotations
@@ -71,6 +78,38 @@ def estimate(like, num_steps: int, num_minibatches: int) -> Estimate:
     return Estimate(state=tree_bytes(like), rollout=int(rollout), activations=activations, base=int(BASE_BYTES))
 
 
+@dataclasses.dataclass(frozen=True)
+class CompiledFootprint:
+    """The buffers of a compiled program, from XLA's buffer assignment (bytes)."""
+
+    arguments: int
+    outputs: int
+    aliased: int  # outputs written into donated arguments: counted once
+    temporaries: int  # the peak of the buffers live inside the program
+    base: int
+
+    @property
+    def total(self) -> int:
+        return self.arguments + self.outputs - self.aliased + self.temporaries + self.base
+
+    def describe(self) -> str:
+        return (f"{_gb(self.total)} once compiled: XLA's temporaries {_gb(self.temporaries)}, arguments "
+                f"{_gb(self.arguments)}, outputs {_gb(self.outputs)}, runtime {_gb(self.base)}")
+
+
+def compiled_footprint(compiled) -> CompiledFootprint | None:
+    """The footprint of a ``jax.stages.Compiled``; None where the backend does not report one."""
+    try:
+        stats = compiled.memory_analysis()
+    except Exception:  # noqa: BLE001 - a backend without the analysis: nothing to check
+        return None
+    if stats is None:
+        return None
+    return CompiledFootprint(arguments=int(stats.argument_size_in_bytes), outputs=int(stats.output_size_in_bytes),
+                             aliased=int(stats.alias_size_in_bytes), temporaries=int(stats.temp_size_in_bytes),
+                             base=int(BASE_BYTES))
+
+
 def device_memory() -> tuple[str, int | None, int | None]:
     """(what, total bytes, available bytes) of the memory the default device computes in."""
     dev = jax.devices()[0]
@@ -96,14 +135,15 @@ def _gb(n: int) -> str:
     return f"{n / 1e9:.1f} GB"
 
 
-def check_memory(est: Estimate, scale_flags: str, log=print) -> None:
-    """Refuse (``UsageError``) a program whose estimate exceeds the device's memory; warn (through
-    ``log``) when it exceeds 80 % of what is available now. ``scale_flags`` names the flags that
-    set the size, for the message."""
+def check_memory(est: Estimate | CompiledFootprint, scale_flags: str, log=print,
+                 advice: str = "use smaller values") -> None:
+    """Refuse (``UsageError``) a program whose estimate (or compiled footprint) exceeds the
+    device's memory; warn (through ``log``) when it exceeds 80 % of what is available now.
+    ``scale_flags`` names the flags that set the size, ``advice`` what to do with them."""
     what, total, avail = device_memory()
     need = est.total
     if total is not None and need > total:
         raise UsageError(f"{scale_flags}: the training program needs {est.describe()}; more than "
-                         f"{what} ({_gb(total)}); use smaller values (or --no-memory-check to try anyway)")
+                         f"{what} ({_gb(total)}); {advice} (or --no-memory-check to try anyway)")
     if avail is not None and need > 0.8 * avail:
         log(f"warning: the training program needs {est.describe()}; {_gb(avail)} of {what} is free now")

@@ -61,7 +61,7 @@ from tqdm import tqdm
 from fsaavn_jax import config_check
 from fsaavn_jax.checkpoint import CheckpointError, Checkpointer
 from fsaavn_jax.cli_errors import ErrorParser, UsageError, run_cli
-from fsaavn_jax.memory import check_memory, estimate
+from fsaavn_jax.memory import check_memory, compiled_footprint, estimate
 from fsaavn_jax.run_files import MetricsLog, write_json
 from fsaavn_jax.signals import Interrupted, StopSignals
 from fsaavn_jax.envs import MEASUREMENTS, AVNavEnv
@@ -443,7 +443,7 @@ def _train(config: TrainConfig, signals: StopSignals, memory_check: bool) -> str
         _open_checkpoints(t, config, signals)
         _initial_state(t, config, like, start)
         chunk = _chunk_program(t, config, program)
-        _compile(chunk, t.runner, config)
+        _compile(chunk, t.runner, config, memory_check)
         _loop(t, config, chunk, signals)
     except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM (signals.Interrupted)
         _interrupted(t, e, signals)
@@ -516,11 +516,27 @@ def _chunk_program(t: _Training, config: TrainConfig, program):
     return chunk
 
 
-def _compile(chunk, runner, config: TrainConfig) -> None:
+def _compile(chunk, runner, config: TrainConfig, memory_check: bool) -> None:
+    """Compile the chunk before the first update; refuse (``memory.check_memory``) a program whose
+    buffers, as XLA assigned them, cannot fit (the shape estimate misses what an encoder keeps)."""
     t0 = time.perf_counter()
     print("compiling the training program...", end=" ", flush=True)
-    chunk.lower(runner, min(config.updates_per_chunk, config.num_updates)).compile()
-    print(f"{time.perf_counter() - t0:.1f} s")
+    footprint = compiled_footprint(chunk.lower(runner, min(config.updates_per_chunk, config.num_updates)).compile())
+    print(f"{time.perf_counter() - t0:.1f} s" + (f"; it needs {footprint.describe()}" if footprint else ""))
+    if memory_check and footprint is not None:
+        samples = config.num_envs * config.num_steps // config.num_minibatches
+        sizes = (f"{config.num_envs} x {config.num_steps}, {config.num_minibatches} minibatches of {samples} samples, "
+                 f"{config.image_size} px")
+        if config.agent == "fsaavn":  # the waypoint agents train without --encoder-chunk (agents.py)
+            flags, sizes = "--encoder-chunk / " + _SCALE_FLAGS, f"{config.encoder_chunk}, {sizes}"
+            advice = (f"run the encoders of the PPO loss over fewer samples at a time (--encoder-chunk, a divisor "
+                      f"of {samples}), or give fewer envs or steps or more minibatches")
+        else:
+            flags, advice = _SCALE_FLAGS, "give fewer envs or steps or more minibatches"
+        check_memory(footprint, f"{flags} ({sizes})", advice=advice)
+
+
+_SCALE_FLAGS = "--num-envs / --num-steps / --num-minibatches / --image-size"
 
 
 def _loop(t: _Training, config: TrainConfig, chunk, signals: StopSignals) -> None:

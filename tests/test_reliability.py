@@ -177,6 +177,46 @@ def test_memory_estimate_refuses_before_allocating(tmp_path, capsys):
     assert not (tmp_path / "big").exists()
 
 
+def test_compiled_footprint_is_xlas_buffer_assignment():
+    import jax
+    import jax.numpy as jnp
+
+    from fsaavn_jax.memory import BASE_BYTES, compiled_footprint
+
+    x = jax.ShapeDtypeStruct((1000, 1000), jnp.float32)
+    fp = compiled_footprint(jax.jit(lambda a: jnp.sort(a, axis=0).sum()).lower(x).compile())
+    # 4 MB in, one float out; the sorted copy is a temporary the program cannot do without.
+    assert (fp.arguments, fp.outputs, fp.aliased) == (4_000_000, 4, 0) and fp.temporaries >= 4_000_000
+    assert fp.total == fp.arguments + fp.outputs + fp.temporaries + BASE_BYTES
+    donated = compiled_footprint(jax.jit(lambda a: a * 2, donate_argnums=0).lower(x).compile())
+    assert donated.aliased == 4_000_000 and donated.total == 4_000_000 + donated.temporaries + BASE_BYTES
+
+
+def test_a_compiled_program_that_cannot_fit_is_refused_before_its_first_update(tmp_path, capsys, monkeypatch):
+    """The shape estimate passes; XLA's buffers, read once the program is compiled, do not fit a
+    machine of 1 GB (the runtime alone is that): one line naming the flags, no run directory."""
+    import fsaavn_jax.memory as memory
+    import fsaavn_jax.train as train_mod
+
+    compiled = {"yet": False}
+    real_footprint, real_memory = train_mod.compiled_footprint, memory.device_memory
+
+    def footprint(c):
+        compiled["yet"] = True
+        return real_footprint(c)
+
+    def device(*a):
+        return ("a 1 GB machine", 10**9, 10**9) if compiled["yet"] else real_memory(*a)
+
+    monkeypatch.setattr(train_mod, "compiled_footprint", footprint)
+    monkeypatch.setattr(memory, "device_memory", device)
+    status, err = _cli(capsys, [*SMALL, "--num-updates", "2", "--out", str(tmp_path), "--name", "big"])
+    assert status == 2 and len(err.splitlines()) == 1, err
+    assert "once compiled: XLA's temporaries" in err and "more than a 1 GB machine (1.0 GB)" in err
+    assert "--encoder-chunk" in err and "--no-memory-check" in err
+    assert compiled["yet"] and not (tmp_path / "big").exists()
+
+
 # ------------------------------------------------------------------------------ config.json
 def _fake_run(tmp_path, **changes):
     """A run directory with the tiny preset's config.json, edited."""
