@@ -92,6 +92,7 @@ def plan(proto, rows, results_dir: str, separate_seeds: bool = False, one_core: 
     tail = [f"expected wall-clock of what is to do: {total_s / 3600:.1f} h at {rates}, waypoint decisions/s "
             + ", ".join(f"{agent} {' / '.join(f'{v:g}' for v in r.values())} ({' / '.join(r)})"
                         for agent, r in proto.waypoint_decisions_per_s.items())
+            + "".join(f", {enc} rows {f:g}x slower" for enc, f in proto.encoder_slowdown.items())
             + ", "
             f"and {proto.expected_eval_steps_per_s:.0f} evaluation env-steps/s (the rates "
             "docs/results.md measured for this protocol on a 2-core CPU)"

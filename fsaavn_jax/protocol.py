@@ -133,6 +133,9 @@ class Protocol:
         whole-machine rate: the two differ by CPU and by source (docs/results.md).
       waypoint_decisions_per_s: waypoint agent -> audio source -> the training rate of its rows,
         in decisions/s (their ``env_steps`` are decisions).
+      per_encoder: encoder (Table 3's) -> TrainConfig fields of its rows, applied last.
+      encoder_slowdown: encoder -> how many times slower than a CNN row its rows train, dividing
+        the rates above (measured where set).
       controls: which of ``CONTROLS`` the controls table has.
       table_audio: the (table, sound split) columns whose trained rows train on precomputed audio
         tables (``--audio table``) instead of the per-step render; every row is evaluated on the
@@ -154,6 +157,8 @@ class Protocol:
     waypoint_decisions_per_s: dict[str, dict[str, float]] = dataclasses.field(
         default_factory=lambda: {a: {"table": 10.0, "render": 10.0} for a in TABLE1_AGENTS})
     expected_eval_steps_per_s: float = 300.0
+    per_encoder: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+    encoder_slowdown: dict[str, float] = dataclasses.field(default_factory=dict)
     controls: tuple[str, ...] = CONTROLS
     table_audio: frozenset = frozenset()
 
@@ -184,7 +189,7 @@ class Protocol:
     def train_config(self, row: Row) -> dict[str, Any]:
         """Every TrainConfig field this protocol and row set, for ``fsaavn_jax.train``."""
         return {**self.train, **self.per_env.get(row.env, {}), **self.per_agent.get(row.agent, {}),
-                **row.train_flags(), "num_seeds": self.seeds}
+                **self.per_encoder.get(row.encoder, {}), **row.train_flags(), "num_seeds": self.seeds}
 
     def steps_per_s(self, row: Row, one_core: bool = False) -> float:
         """The training rate ``--dry-run`` expects for ``row`` (decisions/s for a waypoint agent);
@@ -195,8 +200,10 @@ class Protocol:
         # at least as fast as a table row (the Telephone deaf seeds: 241-307 env-steps/s, shared).
         audio = "table" if row.hearing == "deaf" else row.audio
         if one_core and audio in self.one_core_steps_per_s:
-            return self.one_core_steps_per_s[audio]
-        return self.expected_steps_per_s * (self.table_speedup if audio == "table" else 1.0)
+            rate = self.one_core_steps_per_s[audio]
+        else:
+            rate = self.expected_steps_per_s * (self.table_speedup if audio == "table" else 1.0)
+        return rate / self.encoder_slowdown.get(row.encoder, 1.0)
 
     def num_updates(self, row: Row) -> int:
         """PPO updates one seed of ``row`` trains for (0 for the random policy): ``total_steps``
@@ -307,6 +314,13 @@ _CPU = Protocol(
     # at 27 s (AV-WaN's 7.8 s plus the upsampling's forward for 2,400 spectrograms), so 6.6/s.
     waypoint_decisions_per_s={"avwan": {"table": 90.0, "render": 19.0}, "cmhm": {"table": 6.6, "render": 5.5}},
     expected_eval_steps_per_s=250.0,  # first row's evaluation, 16 slots, rendered audio: 262-307 (docs/results.md)
+    # Table 3's encoders on the first-generation EPYC, one core, the other training (docs/results.md, session 22).
+    # The ViT resizes every view to 224 px (197 tokens): its PPO minibatch of 600 samples asked XLA for 43.9 GB
+    # of temporaries, 3.8 GB over chunks of 50; per sample its forward + backward ran 73x slower than the CNN's
+    # (bench_models.py, B = 16: 0.7 against 51.3 samples/s), so a seed is about 300 h of one core: a GPU's row.
+    # Capsule-V trained at 7.2-7.8 env-steps/s on tables, 12x below the ~92 a CNN row is planned at here.
+    per_encoder={"vit-v": {"encoder_chunk": 50}},
+    encoder_slowdown={"vit-v": 73.0, "capsule-v": 12.0},
     # The Telephone columns of Tables 1-3 train on float16 tables (docs/results.md, "Audio tables"):
     # the controls, trained on the render, keep the FSAAVN row that measures what the tables change.
     table_audio=frozenset({("table1", "telephone"), ("table2", "telephone"), ("table3", "telephone")}),

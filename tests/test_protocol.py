@@ -81,6 +81,19 @@ def test_every_row_of_every_protocol_is_a_valid_training_command(name):
             assert cfg.num_updates * cfg.num_envs * cfg.num_steps == p.env_steps(r)
 
 
+def test_table3_encoders_are_planned_at_their_slowdown_and_the_vit_row_runs_its_encoders_in_chunks():
+    cpu = protocols.get("cpu")
+    rows = {r.encoder: r for r in cpu.rows("table3")}
+    assert set(cpu.encoder_slowdown) == {"vit-v", "capsule-v"} <= set(rows)
+    for one_core in (False, True):
+        cnn = cpu.steps_per_s(rows["cnn"], one_core)
+        for enc, factor in cpu.encoder_slowdown.items():
+            assert cpu.steps_per_s(rows[enc], one_core) == pytest.approx(cnn / factor)
+    vit, capsule = (resolve(parse_args(protocols.as_flags(cpu.train_config(rows[e])))) for e in ("vit-v", "capsule-v"))
+    assert vit.encoder_chunk == 50 and capsule.encoder_chunk == 0
+    assert (vit.num_envs * vit.num_steps // vit.num_minibatches) % vit.encoder_chunk == 0
+
+
 def test_tables_share_rows_and_the_cpu_protocol_covers_the_issue():
     p = protocols.get("cpu")
     t1 = {r.key for r in p.rows("table1")}
