@@ -192,31 +192,6 @@ def test_compiled_footprint_is_xlas_buffer_assignment():
     assert donated.aliased == 4_000_000 and donated.total == 4_000_000 + donated.temporaries + BASE_BYTES
 
 
-def test_a_compiled_program_that_cannot_fit_is_refused_before_its_first_update(tmp_path, capsys, monkeypatch):
-    """The shape estimate passes; XLA's buffers, read once the program is compiled, do not fit a
-    machine of 1 GB (the runtime alone is that): one line naming the flags, no run directory."""
-    import fsaavn_jax.memory as memory
-    import fsaavn_jax.train as train_mod
-
-    compiled = {"yet": False}
-    real_footprint, real_memory = train_mod.compiled_footprint, memory.device_memory
-
-    def footprint(c):
-        compiled["yet"] = True
-        return real_footprint(c)
-
-    def device(*a):
-        return ("a 1 GB machine", 10**9, 10**9) if compiled["yet"] else real_memory(*a)
-
-    monkeypatch.setattr(train_mod, "compiled_footprint", footprint)
-    monkeypatch.setattr(memory, "device_memory", device)
-    status, err = _cli(capsys, [*SMALL, "--num-updates", "2", "--out", str(tmp_path), "--name", "big"])
-    assert status == 2 and len(err.splitlines()) == 1, err
-    assert "once compiled: XLA's temporaries" in err and "more than a 1 GB machine (1.0 GB)" in err
-    assert "--encoder-chunk" in err and "--no-memory-check" in err
-    assert compiled["yet"] and not (tmp_path / "big").exists()
-
-
 # ------------------------------------------------------------------------------ config.json
 def _fake_run(tmp_path, **changes):
     """A run directory with the tiny preset's config.json, edited."""
@@ -588,6 +563,32 @@ def test_stopped_before_the_first_checkpoint_starts_again(tmp_path, capsys):
     assert "stopped before its first checkpoint: starting it again" in capsys.readouterr().out
     assert not os.path.exists(partial) and Checkpointer(run_dir, create=False).updates() == [2]
     assert [r["update"] for r in _data_rows(run_dir)] == ["2"]
+
+
+def test_a_compiled_program_that_cannot_fit_is_refused_before_its_first_update(tmp_path, capsys, monkeypatch):
+    """The shape estimate passes; XLA's buffers, read once the program is compiled, do not fit a
+    machine of 1 GB (the runtime alone is that): one line naming the flags, no run directory.
+    (After the test above: the same program, so its compile is a cache hit.)"""
+    import fsaavn_jax.memory as memory
+    import fsaavn_jax.train as train_mod
+
+    compiled = {"yet": False}
+    real_footprint, real_memory = train_mod.compiled_footprint, memory.device_memory
+
+    def footprint(c):
+        compiled["yet"] = True
+        return real_footprint(c)
+
+    def device(*a):
+        return ("a 1 GB machine", 10**9, 10**9) if compiled["yet"] else real_memory(*a)
+
+    monkeypatch.setattr(train_mod, "compiled_footprint", footprint)
+    monkeypatch.setattr(memory, "device_memory", device)
+    status, err = _cli(capsys, [*SMALL, "--num-updates", "2", "--out", str(tmp_path), "--name", "big"])
+    assert status == 2 and len(err.splitlines()) == 1, err
+    assert "once compiled: XLA's temporaries" in err and "more than a 1 GB machine (1.0 GB)" in err
+    assert "--encoder-chunk" in err and "--no-memory-check" in err
+    assert compiled["yet"] and not (tmp_path / "big").exists()
 
 
 def test_signal_during_a_checkpoint_save_waits_for_it(tmp_path, monkeypatch, capsys):
