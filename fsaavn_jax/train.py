@@ -465,6 +465,21 @@ def _check_memory(config: TrainConfig, members: Members, like: list) -> None:
     print(f"memory estimate: {est.describe()}")
 
 
+def _check_compiled_memory(config: TrainConfig, footprint) -> None:
+    """``_check_memory`` for the compiled program (``memory.compiled_footprint``), which also sees
+    what an encoder keeps for its backward pass; the message names the flags that size it."""
+    samples = config.num_envs * config.num_steps // config.num_minibatches
+    flags = "--num-envs / --num-steps / --num-minibatches / --image-size"
+    sizes = (f"{config.num_envs} x {config.num_steps}, {config.num_minibatches} minibatches of {samples} samples, "
+             f"{config.image_size} px")
+    advice = "give fewer envs or steps or more minibatches"
+    if config.agent == "fsaavn":  # the waypoint agents train without --encoder-chunk (agents.py)
+        flags, sizes = f"--encoder-chunk / {flags}", f"{config.encoder_chunk}, {sizes}"
+        advice = (f"run the encoders of the PPO loss over fewer samples at a time (--encoder-chunk, a divisor "
+                  f"of {samples}), or {advice}")
+    check_memory(footprint, f"{flags} ({sizes})", advice=advice)
+
+
 def _announce(t: _Training, config: TrainConfig, program, where: str) -> None:
     if t.sweep:
         print(f"sweep {t.root}: {len(t.variants)} variants ({'; '.join(v.label for v in t.variants)}) x "
@@ -517,26 +532,14 @@ def _chunk_program(t: _Training, config: TrainConfig, program):
 
 
 def _compile(chunk, runner, config: TrainConfig, memory_check: bool) -> None:
-    """Compile the chunk before the first update; refuse (``memory.check_memory``) a program whose
-    buffers, as XLA assigned them, cannot fit (the shape estimate misses what an encoder keeps)."""
+    """Compile the chunk before the first update; refuse (``_check_compiled_memory``) a program
+    whose buffers, as XLA assigned them, cannot fit."""
     t0 = time.perf_counter()
     print("compiling the training program...", end=" ", flush=True)
     footprint = compiled_footprint(chunk.lower(runner, min(config.updates_per_chunk, config.num_updates)).compile())
     print(f"{time.perf_counter() - t0:.1f} s" + (f"; it needs {footprint.describe()}" if footprint else ""))
     if memory_check and footprint is not None:
-        samples = config.num_envs * config.num_steps // config.num_minibatches
-        sizes = (f"{config.num_envs} x {config.num_steps}, {config.num_minibatches} minibatches of {samples} samples, "
-                 f"{config.image_size} px")
-        if config.agent == "fsaavn":  # the waypoint agents train without --encoder-chunk (agents.py)
-            flags, sizes = "--encoder-chunk / " + _SCALE_FLAGS, f"{config.encoder_chunk}, {sizes}"
-            advice = (f"run the encoders of the PPO loss over fewer samples at a time (--encoder-chunk, a divisor "
-                      f"of {samples}), or give fewer envs or steps or more minibatches")
-        else:
-            flags, advice = _SCALE_FLAGS, "give fewer envs or steps or more minibatches"
-        check_memory(footprint, f"{flags} ({sizes})", advice=advice)
-
-
-_SCALE_FLAGS = "--num-envs / --num-steps / --num-minibatches / --image-size"
+        _check_compiled_memory(config, footprint)
 
 
 def _loop(t: _Training, config: TrainConfig, chunk, signals: StopSignals) -> None:

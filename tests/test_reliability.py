@@ -178,9 +178,6 @@ def test_memory_estimate_refuses_before_allocating(tmp_path, capsys):
 
 
 def test_compiled_footprint_is_xlas_buffer_assignment():
-    import jax
-    import jax.numpy as jnp
-
     from fsaavn_jax.memory import BASE_BYTES, compiled_footprint
 
     x = jax.ShapeDtypeStruct((1000, 1000), jnp.float32)
@@ -570,7 +567,6 @@ def test_a_compiled_program_that_cannot_fit_is_refused_before_its_first_update(t
     machine of 1 GB (the runtime alone is that): one line naming the flags, no run directory.
     (After the test above: the same program, so its compile is a cache hit.)"""
     import fsaavn_jax.memory as memory
-    import fsaavn_jax.train as train_mod
 
     compiled = {"yet": False}
     real_footprint, real_memory = train_mod.compiled_footprint, memory.device_memory
