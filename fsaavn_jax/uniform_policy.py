@@ -46,7 +46,9 @@ def write_uniform_policy_run(run_dir: str, config) -> str:
         raise FileExistsError(f"{run_dir} already holds a run")
     env, env_params, policy, ppo, _ = build(config)
     trainer = make_train(ppo, env, env_params, policy)
-    runner = trainer.init(jax.random.PRNGKey(config.seed))
+    # Compiled as train.py compiles it: one program (a persistent-cache hit after a training run of
+    # the same configuration), not hundreds of eagerly dispatched initialisers.
+    runner = jax.jit(trainer.init)(jax.random.PRNGKey(config.seed))
     ts = runner.train_state
     runner = runner.replace(train_state=ts.replace(params=zero_actor_head(ts.params)))
     os.makedirs(run_dir, exist_ok=True)

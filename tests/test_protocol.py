@@ -180,10 +180,10 @@ def test_uniform_policy_run_has_exactly_uniform_actions(tmp_path):
     loaded = load_run(run_dir)
     assert loaded.update == 0
     env, params = loaded.env, loaded.env_params
-    obs, _ = jax.vmap(lambda k: env.reset(k, params))(jax.random.split(jax.random.PRNGKey(0), 8))
+    obs, _ = jax.jit(jax.vmap(lambda k: env.reset(k, params)))(jax.random.split(jax.random.PRNGKey(0), 8))
     xs = (jax.tree_util.tree_map(lambda x: x[None], obs), jnp.zeros((1, 8), bool))
     hidden = jnp.zeros((8, loaded.policy.config.hidden_size))
-    _, logits, value = loaded.policy.apply({"params": loaded.params()}, hidden, xs)  # f32[1,8,4], f32[1,8]
+    _, logits, value = jax.jit(loaded.policy.apply)({"params": loaded.params()}, hidden, xs)  # f32[1,8,4], f32[1,8]
     assert logits.shape == (1, 8, 4)
     np.testing.assert_array_equal(np.asarray(logits), 0.0)  # softmax(0) = 1/4 for every action
     assert np.abs(np.asarray(value)).max() > 0  # only the actor head was zeroed
