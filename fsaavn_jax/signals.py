@@ -4,11 +4,12 @@ Schedulers and ``timeout`` stop a job with SIGTERM, a user with Ctrl-C (SIGINT);
 loop treats both alike: save a checkpoint, print one line, exit with 128 + the signal number
 (130, 143). Python runs a signal handler in the main thread between bytecodes, so a signal that
 arrives while a compiled XLA call runs takes effect when the call returns; the handler then
-raises :class:`Interrupted`, unless the loop is inside :meth:`StopSignals.deferred` (writing
-metrics.csv, saving a checkpoint), where the signal is remembered and raised when the block
-ends. So an interrupt never lands between a checkpoint's save and the bookkeeping around it (a
-second save of the same update was orbax's ``StepAlreadyExistsError``), and a second signal
-during the final save does not cut it short.
+raises :class:`Interrupted`, unless the loop is inside :meth:`StopSignals.deferred` (running a
+chunk of updates and recording it, writing metrics.csv, saving a checkpoint), where the signal is
+remembered and raised when the block ends. So a signal during a chunk keeps that chunk's updates
+(they are recorded, then saved as the interrupted run's checkpoint), an interrupt never lands
+between a checkpoint's save and the bookkeeping around it (a second save of the same update was
+orbax's ``StepAlreadyExistsError``), and a second signal during the final save does not cut it short.
 """
 
 from __future__ import annotations

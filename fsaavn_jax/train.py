@@ -555,13 +555,15 @@ def _loop(t: _Training, config: TrainConfig, chunk, signals: StopSignals) -> Non
     while t.done_updates < config.num_updates:
         to_ckpt = config.checkpoint_every - t.done_updates % config.checkpoint_every
         k = min(config.updates_per_chunk, config.num_updates - t.done_updates, to_ckpt)
-        t0 = time.perf_counter()
-        new_runner, metrics = chunk(t.runner, k)
-        metrics = jax.device_get(metrics)
-        dt = time.perf_counter() - t0
-        # From here to the end of the checkpoint's save a signal waits (StopSignals.deferred):
-        # the state, metrics.csv and the checkpoints move on together.
+        # From the chunk's start to the end of its checkpoint's save a signal waits (StopSignals.deferred):
+        # the state, metrics.csv and the checkpoints move on together, and a SIGTERM that lands while
+        # XLA runs the chunk (it cannot be stopped; Python takes the signal when it returns) keeps the
+        # chunk's updates instead of throwing away minutes of finished work.
         with signals.deferred():
+            t0 = time.perf_counter()
+            new_runner, metrics = chunk(t.runner, k)
+            metrics = jax.device_get(metrics)
+            dt = time.perf_counter() - t0
             per_member = _record(t, config, new_runner, metrics, k, k * steps_per_member_update / dt)
         t.bar.update(k * steps_per_member_update)
         mean = lambda m: np.mean([p.get(m, np.nan) for _, p in per_member])  # noqa: E731

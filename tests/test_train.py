@@ -4,6 +4,7 @@ import csv
 import dataclasses
 import json
 import os
+import signal
 
 import numpy as np
 import pytest
@@ -209,6 +210,30 @@ def test_interrupt_and_nan_leave_a_checkpoint(tmp_path, monkeypatch):
     with pytest.raises(FloatingPointError, match="last good state is the checkpoint of update 2"):
         run(_blind_smoke(tmp_path, "nan", "--num-updates", "6", "--checkpoint-every", "6"))
     assert os.listdir(tmp_path / "nan" / "checkpoints") == ["2"]
+
+    # A SIGTERM that lands while a chunk runs (here: sent as the second chunk starts; Python takes it
+    # when XLA returns) waits for that chunk: its updates are recorded and saved, not thrown away.
+    real_loop = train_mod._loop
+
+    def sigterm_in_second_chunk(t, config, chunk, signals):
+        calls = {"n": 0}
+
+        def chunk_under_sigterm(runner, k):
+            calls["n"] += 1
+            if calls["n"] == 2:
+                os.kill(os.getpid(), signal.SIGTERM)
+            return chunk(runner, k)
+
+        return real_loop(t, config, chunk_under_sigterm, signals)
+
+    monkeypatch.setattr(train_mod, "chunk_summary", real)
+    monkeypatch.setattr(train_mod, "_loop", sigterm_in_second_chunk)
+    with pytest.raises(SystemExit) as exit_info:
+        run(_blind_smoke(tmp_path, "term", "--num-updates", "6", "--checkpoint-every", "6"))
+    assert exit_info.value.code == 143
+    assert os.listdir(tmp_path / "term" / "checkpoints") == ["4"]
+    rows = list(csv.DictReader(open(tmp_path / "term" / "metrics.csv")))
+    assert [r["update"] for r in rows] == ["2", "4"]
 
 
 def test_seeds_train_together_in_one_program(tmp_path):
