@@ -10,12 +10,15 @@ remembered and raised when the block ends. So a signal during a chunk keeps that
 (they are recorded, then saved as the interrupted run's checkpoint), an interrupt never lands
 between a checkpoint's save and the bookkeeping around it (a second save of the same update was
 orbax's ``StepAlreadyExistsError``), and a second signal during the final save does not cut it short.
+A signal that Python takes where an exception cannot propagate (a garbage-collector callback) is
+not lost either: it is raised at the next safe point (:meth:`StopSignals.check`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -49,17 +52,39 @@ class StopSignals:
             return
         raise Interrupted(signum)
 
+    def _unraisable(self, info):
+        # Python runs a signal handler wherever the main thread is, also inside a garbage-collector
+        # callback (jax registers one) or a __del__, where an exception cannot propagate: Python
+        # prints it and carries on, and the signal would be lost (a training seed kept running
+        # after a SIGTERM, with a traceback in its log). It is remembered instead, silently, and
+        # raised at the next safe point (check, or the end of a deferred block).
+        if isinstance(info.exc_value, Interrupted):
+            if self.pending is None:
+                self.pending = info.exc_value.signum
+            return
+        self._old_unraisable(info)
+
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
             for s in SIGNALS:
                 self._old[s] = signal.signal(s, self._handler)
+            self._old_unraisable, sys.unraisablehook = sys.unraisablehook, self._unraisable
         return self
 
     def __exit__(self, *exc):
         for s, old in self._old.items():
             signal.signal(s, old)
+        if self._old:
+            sys.unraisablehook = self._old_unraisable
         self._old = {}
         return False
+
+    def check(self) -> None:
+        """A safe point: raise :class:`Interrupted` for a signal that came while it could not be
+        raised (one taken inside a garbage-collector callback)."""
+        if self.pending is not None and not self._depth:
+            signum, self.pending = self.pending, None
+            raise Interrupted(signum)
 
     @contextlib.contextmanager
     def deferred(self, raise_pending: bool = True):

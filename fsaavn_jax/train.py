@@ -553,6 +553,7 @@ def _loop(t: _Training, config: TrainConfig, chunk, signals: StopSignals) -> Non
     t.wall_s_before = max(log.wall_s_before for log in t.logs)
     t.t_start = time.perf_counter()
     while t.done_updates < config.num_updates:
+        signals.check()  # a signal Python could not raise where it took it (StopSignals._unraisable)
         to_ckpt = config.checkpoint_every - t.done_updates % config.checkpoint_every
         k = min(config.updates_per_chunk, config.num_updates - t.done_updates, to_ckpt)
         # From the chunk's start to the end of its checkpoint's save a signal waits (StopSignals.deferred):

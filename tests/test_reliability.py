@@ -520,6 +520,46 @@ def test_sigterm_saves_one_line_143_and_resumes_bitwise(tmp_path, capfd):
     assert [r["update"] for r in _data_rows(run_dir)] == ["2", "4", "6"]
 
 
+def test_a_signal_taken_inside_a_gc_callback_is_raised_at_the_next_safe_point(capfd):
+    """Python can run the handler inside a garbage-collector callback (jax registers one), where an
+    exception cannot propagate: once, a SIGTERM was printed there as a traceback and lost, and the
+    seed trained on. It is kept, silently, and raised at the next safe point."""
+    import gc
+
+    from fsaavn_jax.signals import Interrupted, StopSignals
+
+    def sigterm_inside(phase, info):
+        if phase == "start":
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(10_000):  # bytecode to run, so that Python takes the signal in here
+                pass
+
+    hook = sys.unraisablehook
+    with StopSignals() as signals:
+        gc.callbacks.append(sigterm_inside)
+        try:
+            gc.collect()
+        finally:
+            gc.callbacks.remove(sigterm_inside)
+        assert signals.pending == signal.SIGTERM
+        with pytest.raises(Interrupted) as raised:
+            signals.check()
+        assert raised.value.exit_status == 143 and signals.pending is None
+        signals.check()  # raised once
+        # Inside a deferred block (a chunk and its record) it waits for the block's end, as any signal.
+        gc.callbacks.append(sigterm_inside)
+        try:
+            gc.collect()
+        finally:
+            gc.callbacks.remove(sigterm_inside)
+        with pytest.raises(Interrupted):
+            with signals.deferred():
+                signals.check()  # not a safe point inside the block
+                assert signals.pending == signal.SIGTERM
+    assert sys.unraisablehook is hook  # restored
+    assert "Traceback" not in capfd.readouterr().err
+
+
 # The child sends itself SIGTERM as XLA starts compiling the training program: the signal lands in
 # compilation every time (a signal sent from outside at a guessed moment sometimes came after the
 # first update on a loaded machine). Python takes it when the compiler returns, as it would an outside one.
