@@ -38,6 +38,9 @@ protocol): mind the memory before giving more workers than two.
 
 Results directories: ``docs/results/<protocol>`` (committed; a few kB per row) for paper and cpu,
 ``runs/results-smoke`` for smoke.
+
+Errors are reported as train and evaluate report them: a bad flag or an unusable file in one line
+(exit 2), Ctrl-C outside a training seed in one line (130); ``--debug`` shows the traceback.
 """
 
 from __future__ import annotations
@@ -57,6 +60,7 @@ import time
 from fsaavn_jax import process_claim
 from fsaavn_jax import protocol as protocols
 from fsaavn_jax.claims import claims_md
+from fsaavn_jax.cli_errors import ErrorParser, run_cli
 from fsaavn_jax.machine import cpu_description
 from fsaavn_jax.results import eval_files, is_complete, row_dir, write_tables
 from fsaavn_jax.seed_power import seeds_md
@@ -416,7 +420,7 @@ def release_memory() -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python experiments/paper_tables.py", description=__doc__,
+    ap = ErrorParser(prog="python experiments/paper_tables.py", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--protocol", default="cpu", choices=sorted(protocols.PROTOCOLS), help="protocol (default: cpu)")
     ap.add_argument("--tables", nargs="+", default=None, choices=protocols.TABLES,
@@ -439,6 +443,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1,
                     help="processes to run side by side, one per CPU (pinned; the cpu protocol's way on a small "
                     "machine), sharing the seeds; their logs go to <runs>/worker<k>.log (default 1: this process)")
+    ap.add_argument("--debug", action="store_true", help="let errors through with their tracebacks "
+                    "(otherwise one line each, as train and evaluate report them)")
     args = ap.parse_args(argv)
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [0]
     if args.workers < 1 or args.workers > len(cpus):
@@ -492,5 +498,16 @@ def main(argv=None) -> int:
     return code
 
 
+def cli(argv=None) -> None:
+    """The command line: ``main`` with train's and evaluate's error contract (``cli_errors.run_cli``):
+    a missing or malformed file is one line naming it (exit 2), Ctrl-C outside training one line
+    (exit 130; a training seed saves its checkpoint first, and the same command continues from what
+    is stored), an internal error one line pointing at ``--debug``."""
+    def whole(args):
+        raise SystemExit(main(args))
+
+    run_cli(whole, argv)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    cli()

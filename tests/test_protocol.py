@@ -359,3 +359,33 @@ def test_workers_run_the_command_once_per_cpu_each_pinned(tmp_path, experiment, 
     with pytest.raises(SystemExit):
         paper_tables.main(["--protocol", "smoke", "--workers", str(len(cpus) + 1), "--dry-run"])
     assert "--workers: must be between 1 and" in capsys.readouterr().err
+
+
+def test_the_command_line_reports_errors_in_one_line(tmp_path, capsys, experiment, monkeypatch):
+    """``python experiments/paper_tables.py`` keeps train's and evaluate's error contract: a bad flag
+    or an unusable file is one line naming it (exit 2), Ctrl-C outside training one line (130), and
+    ``--debug`` lets the exception through."""
+    paper_tables = experiment("paper_tables")
+
+    def fails(argv, status):
+        with pytest.raises(SystemExit) as exit_info:
+            paper_tables.cli(argv)
+        err = capsys.readouterr().err
+        assert exit_info.value.code == status and err.count("\n") == 1 and "Traceback" not in err, err
+        return err
+
+    assert "--hours: must be positive, got 0" in fails(["--protocol", "smoke", "--hours", "0", "--dry-run"], 2)
+    assert "argument --protocol: invalid choice" in fails(["--protocol", "nope"], 2)
+    afile = tmp_path / "afile"
+    afile.write_text("not a directory")
+    err = fails(["--protocol", "smoke", "--tables-only", "--results", str(afile)], 2)
+    assert err.startswith("fsaavn_jax: error: ") and str(afile) in err
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(paper_tables, "write_tables", interrupted)
+    argv = ["--protocol", "smoke", "--tables-only", "--results", str(tmp_path / "results")]
+    assert fails(argv, 130).strip() == "fsaavn_jax: interrupted"
+    with pytest.raises(KeyboardInterrupt):
+        paper_tables.cli([*argv, "--debug"])
