@@ -38,7 +38,7 @@ def write_uniform_policy_run(run_dir: str, config) -> str:
       run_dir.
     """
     from fsaavn_jax.ppo import make_train
-    from fsaavn_jax.runs import build, resolve
+    from fsaavn_jax.runs import build, hyperparams, resolve
 
     config = dataclasses.replace(resolve(config), num_seeds=1, out=os.path.dirname(run_dir) or ".",
                                  name=os.path.basename(run_dir))
@@ -46,9 +46,10 @@ def write_uniform_policy_run(run_dir: str, config) -> str:
         raise FileExistsError(f"{run_dir} already holds a run")
     env, env_params, policy, ppo, _ = build(config)
     trainer = make_train(ppo, env, env_params, policy)
-    # Compiled as train.py compiles it: one program (a persistent-cache hit after a training run of
-    # the same configuration), not hundreds of eagerly dispatched initialisers.
-    runner = jax.jit(trainer.init)(jax.random.PRNGKey(config.seed))
+    # Compiled as train.py compiles a one-seed run's (the hyper-parameters as data): one program, the
+    # same as a training run's of this configuration (a persistent-cache hit after one), not hundreds
+    # of eagerly dispatched initialisers.
+    runner = jax.jit(trainer.init)(jax.random.PRNGKey(config.seed), hyperparams(config, env_params))
     ts = runner.train_state
     runner = runner.replace(train_state=ts.replace(params=zero_actor_head(ts.params)))
     os.makedirs(run_dir, exist_ok=True)
