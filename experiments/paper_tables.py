@@ -421,7 +421,7 @@ def release_memory() -> None:
 
 def main(argv=None) -> int:
     ap = ErrorParser(prog="python experiments/paper_tables.py", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--protocol", default="cpu", choices=sorted(protocols.PROTOCOLS), help="protocol (default: cpu)")
     ap.add_argument("--tables", nargs="+", default=None, choices=protocols.TABLES,
                     help="tables to run (default: every table the protocol has columns for)")
