@@ -97,6 +97,5 @@ class StopSignals:
             self._depth -= 1
             if not raise_pending and not self._depth:
                 self.pending = None
-        if not self._depth and self.pending is not None and raise_pending:
-            signum, self.pending = self.pending, None
-            raise Interrupted(signum)
+        if raise_pending:
+            self.check()

@@ -534,24 +534,23 @@ def test_a_signal_taken_inside_a_gc_callback_is_raised_at_the_next_safe_point(ca
             for _ in range(10_000):  # bytecode to run, so that Python takes the signal in here
                 pass
 
-    hook = sys.unraisablehook
-    with StopSignals() as signals:
+    def collect_under_sigterm():
         gc.callbacks.append(sigterm_inside)
         try:
             gc.collect()
         finally:
             gc.callbacks.remove(sigterm_inside)
+
+    hook = sys.unraisablehook
+    with StopSignals() as signals:
+        collect_under_sigterm()
         assert signals.pending == signal.SIGTERM
         with pytest.raises(Interrupted) as raised:
             signals.check()
         assert raised.value.exit_status == 143 and signals.pending is None
         signals.check()  # raised once
         # Inside a deferred block (a chunk and its record) it waits for the block's end, as any signal.
-        gc.callbacks.append(sigterm_inside)
-        try:
-            gc.collect()
-        finally:
-            gc.callbacks.remove(sigterm_inside)
+        collect_under_sigterm()
         with pytest.raises(Interrupted):
             with signals.deferred():
                 signals.check()  # not a safe point inside the block
