@@ -67,14 +67,15 @@ from fsaavn_jax.seed_power import seeds_md
 
 
 def plan(proto, rows, results_dir: str, separate_seeds: bool = False, one_core: bool = False,
-         pace: float = 1.0) -> list[str]:
+         pace: "Pace | None" = None) -> list[str]:
     """The dry-run lines: each row, whether it is done, its env steps and expected wall-clock (at
-    ``pace`` times the protocol's rates' wall-clock: ``Pace.from_results``)."""
+    ``pace``, the protocol's rates' wall-clock times each row's factor: ``Pace.from_results``)."""
+    pace = Pace() if pace is None else pace
     lines, total_s = [], 0.0
     for r in rows:
         done = is_complete(results_dir, r, proto.seeds)
-        s = 0.0 if done else pace * expected_s(proto, r, len(seeds_to_train(proto, r, results_dir, separate_seeds)),
-                                               one_core)
+        s = 0.0 if done else pace.planned(
+            expected_s(proto, r, len(seeds_to_train(proto, r, results_dir, separate_seeds)), one_core), r)
         total_s += s
         lines.append(f"  {'done ' if done else 'to do'}  {r.key:<48} {r.label:<46} "
                      f"{'-' if r.random else f'{proto.seeds} x {proto.env_steps(r):,}'} "
@@ -100,7 +101,7 @@ def plan(proto, rows, results_dir: str, separate_seeds: bool = False, one_core: 
             + ", "
             f"and {proto.expected_eval_steps_per_s:.0f} evaluation env-steps/s (the rates "
             "docs/results.md measured for this protocol on a 2-core CPU)"
-            + ("" if pace == 1.0 else f", times {pace:.2f}: the pace of the seeds stored from this CPU")]
+            + ("" if not pace.measured() else f", times {pace.describe()}: the pace of the seeds stored from this CPU")]
     return head + lines + tail
 
 
@@ -137,17 +138,27 @@ def trained_fraction(proto, row, run_path: str) -> float:
     return min(1.0, latest / updates) if updates else 0.0
 
 
-class Pace:
-    """How this sitting's machine compares with the protocol's rates: the wall-clock a part took
-    over what ``expected_s`` planned for it, from the last part this process trained mostly
-    (at least half) in this sitting; until one has, the pace of the seeds stored from this CPU
-    (``from_results``), or 1. The rates were measured on other sittings' machines, and a machine of
-    the same size can be twice as slow (docs/results.md, session 16: rendered seeds at 65
-    env-steps/s per core against 116-141), so ``--hours`` plans at this factor and does not start a
-    seed the sitting cannot finish, the first one included."""
+def rate_class(row) -> str:
+    """The rows whose rates change together from one CPU to another: a waypoint agent's (its own
+    network; CMHM's upsampling gained 3.5x from the first-generation EPYC to Zen 5 where the CNN
+    rows gained 4-5x), else the encoder's (Table 3's encoders are planned at a slowdown measured
+    on one CPU)."""
+    return row.agent if row.waypoint else row.encoder
 
-    def __init__(self, factor: float = 1.0) -> None:
+
+class Pace:
+    """How this sitting's machine compares with the protocol's rates, for each ``rate_class``: the
+    wall-clock a part took over what ``expected_s`` planned for it, from the last part of that class
+    this process trained mostly (at least half) in this sitting; until one has, the pace of the
+    class's seeds stored from this CPU (``from_results``); for a class with neither, ``factor``,
+    the pace over every class (1 with nothing measured). The rates were measured on other sittings'
+    machines, and a machine of the same size can be twice as slow (docs/results.md, session 16:
+    rendered seeds at 65 env-steps/s per core against 116-141), so ``--hours`` plans at this factor
+    and does not start a seed the sitting cannot finish, the first one included."""
+
+    def __init__(self, factor: float = 1.0, classes: dict[str, float] | None = None) -> None:
         self.factor = factor
+        self.classes = dict(classes or {})
 
     @classmethod
     def from_results(cls, proto, rows, results_dir: str, cpu: str, one_core: bool) -> "Pace":
@@ -156,9 +167,9 @@ class Pace:
         whose row.json says they were trained on ``cpu`` (``machine.cpu_description``: the model and
         how many CPUs the process had, so a pinned worker compares with pinned workers) and mostly
         in their sitting (``resumed_from`` at most 0.5; walls written before that field were fresh
-        seeds), planned at the rates of ``one_core``; 1 where there are none. ``observe`` replaces
-        it with this sitting's own pace."""
-        ratios = []
+        seeds), planned at the rates of ``one_core``: per ``rate_class``, and over all of them for
+        ``factor``; 1 where there are none. ``observe`` replaces a class's with this sitting's own."""
+        ratios: dict[str, list[float]] = {}
         for row in rows:
             path = os.path.join(row_dir(results_dir, row), "row.json")
             if row.random or not os.path.exists(path):
@@ -168,18 +179,38 @@ class Pace:
             for part, wall in walls.items():
                 resumed = wall.get("resumed_from", 0.0)
                 if part != "all" and wall.get("cpu") == cpu and resumed <= 0.5:  # over the training it had left
-                    ratios.append((wall["train_s"] + wall["eval_s"]) / expected_s(proto, row, 1, one_core, resumed))
-        return cls(statistics.median(ratios) if ratios else 1.0)
+                    ratios.setdefault(rate_class(row), []).append(
+                        (wall["train_s"] + wall["eval_s"]) / expected_s(proto, row, 1, one_core, resumed))
+        every = [r for rs in ratios.values() for r in rs]
+        return cls(statistics.median(every) if every else 1.0,
+                   {c: statistics.median(rs) for c, rs in ratios.items()})
 
-    def planned(self, expected_s: float) -> float:
-        """s: ``expected_s`` at this machine's measured pace."""
-        return expected_s * self.factor
+    def factor_for(self, row) -> float:
+        """The pace ``row`` is planned at: its ``rate_class``'s, else ``factor``."""
+        return self.classes.get(rate_class(row), self.factor)
 
-    def observe(self, expected_s: float, actual_s: float, trained_fraction: float) -> None:
-        """A part planned at ``expected_s`` took ``actual_s``; one resumed past half its training
-        (mostly compile and evaluation) says little about the rate and is not counted."""
+    def measured(self) -> bool:
+        """Whether anything moved the pace off the protocol's rates."""
+        return self.factor != 1.0 or any(f != 1.0 for f in self.classes.values())
+
+    def describe(self) -> str:
+        """The factors, e.g. ``0.22 (cnn) / 0.45 (cmhm)``; one figure when no class has its own."""
+        if not self.classes:
+            return f"{self.factor:.2f}"
+        return " / ".join(f"{f:.2f} ({c})" for c, f in sorted(self.classes.items()))
+
+    def planned(self, expected_s: float, row=None) -> float:
+        """s: ``expected_s`` of ``row`` at this machine's measured pace (``factor`` without a row)."""
+        return expected_s * (self.factor if row is None else self.factor_for(row))
+
+    def observe(self, expected_s: float, actual_s: float, trained_fraction: float, row=None) -> None:
+        """A part of ``row`` planned at ``expected_s`` took ``actual_s``: its class's pace, and the
+        pace of the classes with none of their own. One resumed past half its training (mostly
+        compile and evaluation) says little about the rate and is not counted."""
         if trained_fraction <= 0.5 and expected_s > 0:
             self.factor = actual_s / expected_s
+            if row is not None:
+                self.classes[rate_class(row)] = self.factor
 
 
 def stored_pace(proto, tables, results_dir: str, workers: int = 1) -> Pace:
@@ -323,10 +354,11 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
     for part, name, part_cfg, seed_indices, trials, trained_seeds in parts:
         fraction = trained_fraction(proto, row, os.path.join(runs_dir, name))
         expected = expected_s(proto, row, trained_seeds, one_core_process(), fraction)
-        if deadline is not None and time.perf_counter() + pace.planned(expected) > deadline:
+        if deadline is not None and time.perf_counter() + pace.planned(expected, row) > deadline:
             what = "" if part == "all" else f" for seed {part}"
-            at = "" if pace.factor == 1.0 else f" at this CPU's pace ({pace.factor:.2f}x the protocol's rates)"
-            print(f"row {row.key}: expected to take {pace.planned(expected) / 3600:.1f} h{what}{at}, "
+            f = pace.factor_for(row)
+            at = "" if f == 1.0 else f" at this CPU's pace ({f:.2f}x the protocol's rates)"
+            print(f"row {row.key}: expected to take {pace.planned(expected, row) / 3600:.1f} h{what}{at}, "
                   "past --hours: not started", file=sys.stderr)
             return
         claim = claim_part(runs_dir, name)
@@ -345,7 +377,7 @@ def run_row(proto, row, results_dir: str, runs_dir: str, progress: bool, separat
                     "cpu": cpu_description(),  # rates differ up to 2x between machines of one size
                     "resumed_from": round(fraction, 3)}  # Pace.from_results counts only fresh parts
             if deadline is not None:
-                pace.observe(expected, time.perf_counter() - t0, fraction)
+                pace.observe(expected, time.perf_counter() - t0, fraction, row)
             with _row_lock(runs_dir, row):
                 _merge_metrics(run_path, out)
                 if os.path.exists(os.path.join(run_path, "config.json")):
@@ -470,7 +502,7 @@ def main(argv=None) -> int:
         ap.error(f"--hours: must be positive, got {args.hours:g}")
     if args.dry_run:
         print("\n".join(plan(proto, rows, results_dir, args.separate_seeds, one_core_process(args.workers),
-                             stored_pace(proto, every, results_dir, args.workers).factor)))
+                             stored_pace(proto, every, results_dir, args.workers))))
         return 0
     code = 0
     if args.workers > 1:
@@ -481,8 +513,8 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         deadline = None if args.hours is None else t0 + args.hours * 3600
         pace = stored_pace(proto, every, results_dir)
-        if pace.factor != 1.0:
-            print(f"pace: the seeds stored from this CPU ({cpu_description()}) took {pace.factor:.2f}x the "
+        if pace.measured():
+            print(f"pace: the seeds stored from this CPU ({cpu_description()}) took {pace.describe()}x the "
                   "protocol's rates; --hours plans at that until a part of this sitting ends", file=sys.stderr)
         for r in rows:
             if is_complete(results_dir, r, proto.seeds):

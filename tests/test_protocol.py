@@ -329,14 +329,47 @@ def test_hours_plans_the_first_seed_at_the_pace_stored_from_this_cpu(tmp_path, e
         os.makedirs(row_dir(results, row))
         with open(os.path.join(row_dir(results, row), "row.json"), "w") as fh:
             json.dump({"walls": w}, fh)
-    assert paper_tables.Pace.from_results(cpu, rows, results, here, one_core=True).factor == pytest.approx(2.5)
+    pace = paper_tables.Pace.from_results(cpu, rows, results, here, one_core=True)
+    assert pace.factor == pytest.approx(2.5) and pace.classes == {"cnn": pytest.approx(2.5)}
     assert paper_tables.Pace.from_results(cpu, rows, results, other, one_core=True).factor == pytest.approx(9.0)
     assert paper_tables.Pace.from_results(cpu, rows, results, "no such CPU", one_core=True).factor == 1.0
-    slow = paper_tables.plan(cpu, rows, results, separate_seeds=True, one_core=True, pace=2.5)
-    assert "times 2.50: the pace of the seeds stored from this CPU" in slow[-1]
+    slow = paper_tables.plan(cpu, rows, results, separate_seeds=True, one_core=True, pace=pace)
+    assert "times 2.50 (cnn): the pace of the seeds stored from this CPU" in slow[-1]
     todo = [line for line in slow if line.lstrip().startswith("to do")]
     assert [line.rsplit("~", 1)[1] for line in todo] == [  # 3 seeds each to train: no eval file stored
         f"{2.5 * paper_tables.expected_s(cpu, r, 3, one_core=True) / 3600:.1f} h" for r in rows]
+
+
+def test_each_rate_class_is_planned_at_its_own_pace(tmp_path, experiment):
+    """A waypoint agent's rows and the CNN rows gain differently from one CPU to another (CMHM
+    3.5x, the CNN rows 4-5x from the first EPYC to Zen 5), so each plans at the pace of its own
+    stored seeds; a class with none (Capsule-V here) at the median over every class."""
+    import json
+
+    from fsaavn_jax.results import row_dir
+
+    paper_tables = experiment("paper_tables")
+    cpu = protocols.get("cpu")
+    every = protocols.unique_rows(cpu, ["table1", "table3"])
+    cnn = next(r for r in every if r.agent == "fsaavn" and r.encoder == "cnn")
+    cmhm = next(r for r in every if r.agent == "cmhm")
+    capsule = next(r for r in every if r.encoder == "capsule-v")
+    here = "AMD EPYC (family 26 model 2, avx512, 1 of 2 CPUs)"
+    for row, ratio in ((cnn, 0.2), (cmhm, 0.45)):
+        os.makedirs(row_dir(str(tmp_path), row))
+        walls = {"0": {"train_s": ratio * paper_tables.expected_s(cpu, row, 1, one_core=True), "eval_s": 0,
+                       "cpu": here, "resumed_from": 0.0}}
+        with open(os.path.join(row_dir(str(tmp_path), row), "row.json"), "w") as fh:
+            json.dump({"walls": walls}, fh)
+    pace = paper_tables.Pace.from_results(cpu, [cnn, cmhm, capsule], str(tmp_path), here, one_core=True)
+    assert pace.factor_for(cnn) == pytest.approx(0.2) and pace.factor_for(cmhm) == pytest.approx(0.45)
+    assert pace.factor_for(capsule) == pytest.approx(0.325)  # the median of 0.2 and 0.45
+    assert pace.planned(100.0, cmhm) == pytest.approx(45.0)
+    todo = {line.split()[2]: line for line in paper_tables.plan(cpu, [cnn, cmhm], str(tmp_path), True, True, pace)
+            if line.lstrip().startswith("to do")}
+    assert todo[cmhm.key].endswith(f"~{0.45 * paper_tables.expected_s(cpu, cmhm, 3, one_core=True) / 3600:.1f} h")
+    pace.observe(100.0, 30.0, trained_fraction=0.0, row=cmhm)  # this sitting's own CMHM seed
+    assert pace.factor_for(cmhm) == pytest.approx(0.3) and pace.classes["cnn"] == pytest.approx(0.2)
 
 
 def test_workers_run_the_command_once_per_cpu_each_pinned(tmp_path, experiment, capsys):
