@@ -21,7 +21,7 @@ from fsaavn_jax.run_files import RunFileError
 
 POSITIVE_INTS = ("num_envs", "num_steps", "num_updates", "update_epochs", "num_minibatches", "image_size",
                  "hidden_size", "max_episode_steps", "updates_per_chunk", "checkpoint_every", "keep_checkpoints",
-                 "num_seeds")
+                 "num_seeds", "capsule_size")
 OPTIONAL_POSITIVE_INTS = ("num_scenes", "total_steps")
 NONNEGATIVE_INTS = ("encoder_chunk", "seed")
 # (lowest, highest, whether the lowest is allowed) of each float field; all must be finite.
@@ -130,6 +130,16 @@ def _cross_problems(c) -> list[tuple[str, str]]:
         low = _min_image_size(c.encoder)
         if c.image_size < low:
             out.append(("image_size", f"must be at least {low} for the {c.encoder} visual encoder, got {c.image_size}"))
+    capsule_size = getattr(c, "capsule_size", 128)  # config.json files written before the field: the paper's
+    if capsule_size != 128:
+        from fsaavn_jax.models.capsule import min_capsule_size
+
+        if "capsule" not in c.encoder or c.modality == "blind" and c.encoder != "capsule":
+            out.append(("capsule_size", f"is for the capsule encoders (--encoder capsule-v, or capsule with audio), got "
+                                        f"--encoder {c.encoder} with --modality {c.modality}"))
+        elif capsule_size < min_capsule_size():
+            out.append(("capsule_size", f"must be at least {min_capsule_size()} (the stem's output must hold one "
+                                        f"9x9 primary-capsule window), got {capsule_size}"))
     if c.vit_weights is not None and not _vit_encoders(c.encoder, c.modality):
         out.append(("vit_weights", f"needs a ViT encoder (--encoder vit-v, or vit), got --encoder {c.encoder} with "
                                    f"--modality {c.modality}"))

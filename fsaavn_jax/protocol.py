@@ -318,9 +318,13 @@ _CPU = Protocol(
     # The ViT resizes every view to 224 px (197 tokens): its PPO minibatch of 600 samples asked XLA for 43.9 GB
     # of temporaries, 3.8 GB over chunks of 50; per sample its forward + backward ran 73x slower than the CNN's
     # (bench_models.py, B = 16: 0.7 against 51.3 samples/s), so a seed is about 300 h of one core: a GPU's row.
-    # Capsule-V trained at 7.2-7.8 env-steps/s on tables, 12x below the ~92 a CNN row is planned at here.
-    per_encoder={"vit-v": {"encoder_chunk": 50}},
-    encoder_slowdown={"vit-v": 73.0, "capsule-v": 12.0},
+    # Capsule-V resized the 64-px views to the paper's 128 and trained at 7.2-7.8 env-steps/s on tables, 12x
+    # below the ~92 a CNN row is planned at there. The paper's views are 128 px, so its resize is the identity;
+    # here the capsules see the protocol's own 64 px (session 25): forward + backward 2.7x the CNN's per sample
+    # at 64 px against 15.6x when resized to 128 (bench_models.py --image-size 64, B = 160, Zen 5, one core
+    # shared with a training seed; docs/benchmarks.md).
+    per_encoder={"vit-v": {"encoder_chunk": 50}, "capsule-v": {"capsule_size": 64}},
+    encoder_slowdown={"vit-v": 73.0, "capsule-v": 2.7},
     # The Telephone columns of Tables 1-3 train on float16 tables (docs/results.md, "Audio tables"):
     # the controls, trained on the render, keep the FSAAVN row that measures what the tables change.
     table_audio=frozenset({("table1", "telephone"), ("table2", "telephone"), ("table3", "telephone")}),

@@ -406,6 +406,21 @@ def test_capsule_param_count_and_shape():
     assert y.shape == (2, 512) and bool(jnp.all(jnp.isfinite(y))) and float(y.min()) >= 0
 
 
+def test_capsule_size_sets_the_primary_grid_and_its_parameters():
+    """``image_size`` 64 (the cpu protocol's, its own view size): 64 -> 15 -> 4, so 4*4*8 = 128
+    primary capsules and W f32[128,16,16,8]; every other layer keeps its shape. 40 is the smallest
+    size whose stem output (9 x 9) holds one primary window."""
+    from fsaavn_jax.models.capsule import min_capsule_size
+
+    p = shapes_of(CapsuleEncoder(image_size=64), (1, 65, 69, 1))
+    assert p["W"].shape == (128, 16, 16, 8)
+    assert count_params(p) == (8 * 8 * 32 + 32) + (9 * 9 * 32 * 64 + 64) + 128 * 16 * 16 * 8 + 131584
+    assert count_params(p) == capsule_param_count(1, image_size=64)
+    assert min_capsule_size() == 40 and conv_output_dim(40, 8, 4) == 9 and conv_output_dim(39, 8, 4) == 8
+    y = jax.jit(CapsuleEncoder(image_size=40).init_with_output)(key(0), uniform((2, 65, 69, 1)))[0]
+    assert y.shape == (2, 512) and bool(jnp.all(jnp.isfinite(y)))
+
+
 def test_squash_norm_below_one():
     u = normal((8,))
     s = (u / jnp.linalg.norm(u)) * jnp.linspace(0.1, 10.0, 10)[:, None]

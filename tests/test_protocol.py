@@ -91,6 +91,8 @@ def test_table3_encoders_are_planned_at_their_slowdown_and_the_vit_row_runs_its_
             assert cpu.steps_per_s(rows[enc], one_core) == pytest.approx(cnn / factor)
     vit, capsule = (resolve(parse_args(protocols.as_flags(cpu.train_config(rows[e])))) for e in ("vit-v", "capsule-v"))
     assert vit.encoder_chunk == 50 and capsule.encoder_chunk == 0
+    # the capsules see the protocol's own views (64 px), as the paper's see its 128 px ones
+    assert capsule.capsule_size == capsule.image_size == 64 and vit.capsule_size == 128
     assert (vit.num_envs * vit.num_steps // vit.num_minibatches) % vit.encoder_chunk == 0
 
 

@@ -89,6 +89,13 @@ BAD_VALUES = [
      "--vit-weights needs a ViT encoder (--encoder vit-v, or vit), got --encoder vit-v with --modality blind"),
     (["--vit-weights", "absent.npz", "--encoder", "vit"], "--vit-weights absent.npz: no such file (nothing is "
                                                           "downloaded"),
+    (["--capsule-size", "64"], "--capsule-size is for the capsule encoders (--encoder capsule-v, or capsule with "
+                               "audio), got --encoder cnn with --modality depth"),
+    (["--capsule-size", "64", "--encoder", "capsule-v", "--modality", "blind"],
+     "--capsule-size is for the capsule encoders"),
+    (["--capsule-size", "39", "--encoder", "capsule-v"], "--capsule-size must be at least 40 (the stem's output must "
+                                                          "hold one 9x9 primary-capsule window), got 39"),
+    (["--capsule-size", "0", "--encoder", "capsule-v"], "--capsule-size must be a positive integer, got 0"),
     (["--precision", "fp16"], "argument --precision: invalid choice: 'fp16'"),
     (["--precision", "bf16", "--encoder", "vit-v"], "--precision bf16 covers the CNN encoders only"),
     (["--sweep", "lr=-1,1e-3"], "--sweep lr=-1.0: lr must be positive, got -1.0"),

@@ -5,7 +5,8 @@ inputs are brought to 128x128 ("resizing and transposed convolution"), and that 
 512-d vector like the CNN's. Our reading, sized so that it costs about the same as the CNN rather
 than CapsNet's 9x9/1 256-channel stem (which at 128x128 would be ~100x the CNN's FLOPs):
 
-* bilinear resize f32[B,H,W,C] -> f32[B,128,128,C];
+* bilinear resize f32[B,H,W,C] -> f32[B,128,128,C] (``image_size``; the paper's views are 128 px,
+  so there this is the identity; the cpu protocol sets it to its 64-px views, docs/results.md);
 * stem: conv 8x8/4, C -> 32, ReLU (the CNN's first layer): 128 -> 31;
 * primary capsules: conv 9x9/2, 32 -> 8 types x 8 dims, then squash: 31 -> 12, so
   12*12*8 = 1152 capsules of 8 dims (the same count as CapsNet on MNIST);
@@ -81,6 +82,11 @@ class CapsuleEncoder(nn.Module):
             name="linear",
         )(v)
         return nn.relu(v)
+
+
+def min_capsule_size(stem_kernel: int = 8, stem_stride: int = 4, primary_kernel: int = 9) -> int:
+    """The smallest ``image_size`` whose stem output still holds one primary-capsule window (40 px)."""
+    return next(s for s in range(1, 4096) if conv_output_dim(s, stem_kernel, stem_stride) >= primary_kernel)
 
 
 def capsule_param_count(in_channels: int, out_features: int = 512, image_size: int = 128,

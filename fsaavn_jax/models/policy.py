@@ -49,7 +49,7 @@ import jax.numpy as jnp
 import flax.linen as nn
 from flax.traverse_util import flatten_dict
 
-from .capsule import CapsuleEncoder
+from .capsule import CapsuleEncoder, min_capsule_size
 from .encoders import (
     CONV_IMPLS,
     MODALITIES,
@@ -84,6 +84,7 @@ class PolicyConfig:
     vit_weights: str | None = None  # local ViT-Ti/16 .npz for every ViT encoder; never downloaded
     fusions: tuple[str, ...] = ()  # the branches of fusion "switch" (empty otherwise)
     precision: str = "f32"  # "bf16": bf16 operands, f32 accumulation in the CNNs' and GRU input's products
+    capsule_size: int = 128  # the side every capsule encoder resizes its input to (paper appendix A: 128)
 
     def __post_init__(self):
         object.__setattr__(self, "audio_shape", tuple(int(v) for v in self.audio_shape))
@@ -108,6 +109,8 @@ class PolicyConfig:
         if self.precision != "f32" and self.encoder != "cnn":
             raise ValueError(f"precision {self.precision!r} covers the CNN encoders only (the ViT and capsule "
                              f"encoders run in f32), got encoder {self.encoder!r}")
+        if self.capsule_size < min_capsule_size():
+            raise ValueError(f"capsule_size must be at least {min_capsule_size()}, got {self.capsule_size}")
         if self.vit_weights is not None and not self.vit_encoders:
             raise ValueError("vit_weights needs a ViT encoder (encoder 'vit-v' or 'vit'), got encoder "
                              f"{self.encoder!r} with modality {self.modality!r}")
@@ -159,7 +162,7 @@ def _make_encoder(kind: str, hw: tuple[int, int], audio: bool, cfg: PolicyConfig
     if kind == "vit":
         return ViTEncoder(out_features=cfg.hidden_size, impl=cfg.conv_impl, normalize=normalize)
     if kind == "capsule":
-        return CapsuleEncoder(out_features=cfg.hidden_size, impl=cfg.conv_impl)
+        return CapsuleEncoder(out_features=cfg.hidden_size, image_size=cfg.capsule_size, impl=cfg.conv_impl)
     raise ValueError(kind)
 
 
