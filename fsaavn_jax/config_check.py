@@ -108,11 +108,12 @@ def _min_image_size(encoder: str) -> int:
     return 1
 
 
-def _vit_encoders(encoder: str, modality: str) -> tuple[str, ...]:
-    """The policy's ViT encoders, those ``--vit-weights`` initialises (``PolicyConfig.vit_encoders``)."""
+def _encoders_of(kind: str, encoder: str, modality: str) -> tuple[str, ...]:
+    """The policy's encoders of ``kind`` (``PolicyConfig.encoders_of``): the ViTs ``--vit-weights``
+    initialises, the capsule encoders ``--capsule-size`` sizes."""
     from fsaavn_jax.models.policy import PolicyConfig
 
-    return PolicyConfig(encoder=encoder, modality=modality).vit_encoders
+    return PolicyConfig(encoder=encoder, modality=modality).encoders_of(kind)
 
 
 def _cross_problems(c) -> list[tuple[str, str]]:
@@ -134,13 +135,13 @@ def _cross_problems(c) -> list[tuple[str, str]]:
     if capsule_size != 128:
         from fsaavn_jax.models.capsule import min_capsule_size
 
-        if "capsule" not in c.encoder or c.modality == "blind" and c.encoder != "capsule":
+        if not _encoders_of("capsule", c.encoder, c.modality):
             out.append(("capsule_size", f"is for the capsule encoders (--encoder capsule-v, or capsule with audio), got "
                                         f"--encoder {c.encoder} with --modality {c.modality}"))
         elif capsule_size < min_capsule_size():
             out.append(("capsule_size", f"must be at least {min_capsule_size()} (the stem's output must hold one "
                                         f"9x9 primary-capsule window), got {capsule_size}"))
-    if c.vit_weights is not None and not _vit_encoders(c.encoder, c.modality):
+    if c.vit_weights is not None and not _encoders_of("vit", c.encoder, c.modality):
         out.append(("vit_weights", f"needs a ViT encoder (--encoder vit-v, or vit), got --encoder {c.encoder} with "
                                    f"--modality {c.modality}"))
     if getattr(c, "precision", "f32") != "f32" and c.encoder != "cnn":

@@ -77,8 +77,7 @@ def bench_one(fusion, encoder, modality, env, batch, impl, repeats=3, fsa_impl="
               capsule_size=128):
     """Return (forward samples/s, forward+backward samples/s) on ``image_size``-px views."""
     policy = make_policy(fusion, encoder, modality, env, conv_impl=impl, fsa_impl=fsa_impl,
-                         visual_shape=(image_size, image_size),
-                         capsule_size=capsule_size if "capsule" in encoder else 128)
+                         visual_shape=(image_size, image_size), capsule_size=capsule_size)
     cfg = policy.config
     key = jax.random.key(0)
     obs = _random_obs(cfg, batch, key)

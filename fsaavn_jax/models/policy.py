@@ -128,12 +128,15 @@ class PolicyConfig:
     def audio_kind(self) -> str:
         return self.encoder if self.encoder in ("vit", "capsule") else "cnn"
 
+    def encoders_of(self, kind: str) -> tuple[str, ...]:
+        """Names of the policy's encoders ("visual_encoder", "audio_encoder") of ``kind`` (cnn, vit, capsule)."""
+        kinds = (("visual_encoder", self.visual_kind), ("audio_encoder", self.audio_kind))
+        return tuple(name for name, k in kinds if k == kind)
+
     @property
     def vit_encoders(self) -> tuple[str, ...]:
-        """Names of the policy's ViT encoders ("visual_encoder", "audio_encoder"), those that
-        ``vit_weights`` initialises."""
-        kinds = (("visual_encoder", self.visual_kind), ("audio_encoder", self.audio_kind))
-        return tuple(name for name, kind in kinds if kind == "vit")
+        """Names of the policy's ViT encoders, those that ``vit_weights`` initialises."""
+        return self.encoders_of("vit")
 
     @property
     def switch(self) -> bool:
