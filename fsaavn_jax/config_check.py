@@ -21,7 +21,7 @@ from fsaavn_jax.run_files import RunFileError
 
 POSITIVE_INTS = ("num_envs", "num_steps", "num_updates", "update_epochs", "num_minibatches", "image_size",
                  "hidden_size", "max_episode_steps", "updates_per_chunk", "checkpoint_every", "keep_checkpoints",
-                 "num_seeds", "capsule_size")
+                 "num_seeds", "capsule_size", "vit_size")
 OPTIONAL_POSITIVE_INTS = ("num_scenes", "total_steps")
 NONNEGATIVE_INTS = ("encoder_chunk", "seed")
 # (lowest, highest, whether the lowest is allowed) of each float field; all must be finite.
@@ -141,6 +141,16 @@ def _cross_problems(c) -> list[tuple[str, str]]:
         elif capsule_size < min_capsule_size():
             out.append(("capsule_size", f"must be at least {min_capsule_size()} (the stem's output must hold one "
                                         f"9x9 primary-capsule window), got {capsule_size}"))
+    vit_size = getattr(c, "vit_size", 224)  # likewise
+    if vit_size != 224:
+        if not _encoders_of("vit", c.encoder, c.modality):
+            out.append(("vit_size", f"is for the ViT encoders (--encoder vit-v, or vit with audio), got --encoder "
+                                    f"{c.encoder} with --modality {c.modality}"))
+        elif vit_size % 16:
+            out.append(("vit_size", f"must be a multiple of the ViT's 16-px patch, got {vit_size}"))
+        elif c.vit_weights is not None:
+            out.append(("vit_size", f"must be 224 with --vit-weights (the pretrained position embeddings hold 14x14 "
+                                    f"patches), got {vit_size}"))
     if c.vit_weights is not None and not _encoders_of("vit", c.encoder, c.modality):
         out.append(("vit_weights", f"needs a ViT encoder (--encoder vit-v, or vit), got --encoder {c.encoder} with "
                                    f"--modality {c.modality}"))

@@ -322,9 +322,14 @@ _CPU = Protocol(
     # below the ~92 a CNN row is planned at there. The paper's views are 128 px, so its resize is the identity;
     # here the capsules see the protocol's own 64 px (session 25): forward + backward 2.7x the CNN's per sample
     # at 64 px against 15.6x when resized to 128 (bench_models.py --image-size 64, B = 160, Zen 5, one core
-    # shared with a training seed; docs/benchmarks.md).
-    per_encoder={"vit-v": {"encoder_chunk": 50}, "capsule-v": {"capsule_size": 64}},
-    encoder_slowdown={"vit-v": 73.0, "capsule-v": 2.7},
+    # shared with a training seed; docs/benchmarks.md). The scratch ViT likewise sees the 64-px views without the
+    # paper's upsampling to 224 (session 26): 16 patches + the class token instead of 197 tokens, and the
+    # whole policy's forward + backward is 14.8x the CNN's per sample instead of about 390x (bench_models.py
+    # --image-size 64 --vit-size 64, B = 160, Zen 5, one core shared with a training seed). The upsampling
+    # adds no information to a 64-px view, only tokens; the paper's 224 is what its pretrained ViT-Ti needs,
+    # and ViTScratch-V has no pretrained weights.
+    per_encoder={"vit-v": {"encoder_chunk": 50, "vit_size": 64}, "capsule-v": {"capsule_size": 64}},
+    encoder_slowdown={"vit-v": 14.8, "capsule-v": 2.7},
     # The Telephone columns of Tables 1-3 train on float16 tables (docs/results.md, "Audio tables"):
     # the controls, trained on the render, keep the FSAAVN row that measures what the tables change.
     table_audio=frozenset({("table1", "telephone"), ("table2", "telephone"), ("table3", "telephone")}),

@@ -146,6 +146,8 @@ class TrainConfig:
                                      "--encoder vit (the paper's pretrained ViT rows); default: trained from scratch")
     capsule_size: int = _field(128, "side the capsule encoders resize their inputs to (paper: 128, its view size; "
                                "the cpu protocol: 64, its own)")
+    vit_size: int = _field(224, "side the ViT encoders resize their inputs to, a multiple of the 16-px patch: "
+                           "(N/16)^2 patches (paper: 224, 196 patches; the cpu protocol: 64, 16 patches)")
     hidden_size: int | None = _field(None, "GRU and encoder width (paper: 512)")
     precision: str = _field("f32", "the products of the CNN encoders and of the GRU input: f32, or bf16 (bf16 operands, "
                             "f32 accumulation and results, f32 parameters and elementwise work; for accelerators with "
@@ -247,7 +249,8 @@ def make_policy(env: AVNavEnv, config: TrainConfig, **overrides) -> ActorCritic:
     if config.agent != "fsaavn":
         return agents.make_network(config.agent, env, config.hidden_size)
     kw = dict(fusion=config.fusion, encoder=config.encoder, hidden_size=config.hidden_size,
-              vit_weights=config.vit_weights, precision=config.precision, capsule_size=config.capsule_size)
+              vit_weights=config.vit_weights, precision=config.precision, capsule_size=config.capsule_size,
+              vit_size=config.vit_size)
     return ActorCritic(policy_config_for(env, **{**kw, **overrides}))
 
 

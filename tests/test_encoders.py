@@ -421,6 +421,23 @@ def test_capsule_size_sets_the_primary_grid_and_its_parameters():
     assert y.shape == (2, 512) and bool(jnp.all(jnp.isfinite(y)))
 
 
+def test_vit_size_sets_the_token_count_and_only_the_position_embedding():
+    """``image_size`` 64 (``--vit-size``, the cpu protocol's): 4 x 4 = 16 patches + the class token,
+    so the position embedding is f32[1,17,192]; every other parameter keeps its ViT-Ti/16 shape."""
+    from flax.traverse_util import flatten_dict
+
+    from fsaavn_jax.models.vit import ViTEncoder, vit_param_count
+
+    small = flatten_dict(shapes_of(ViTEncoder(image_size=64), (1, 65, 69, 1)))
+    paper = flatten_dict(shapes_of(ViTEncoder(), (1, 65, 69, 1)))
+    pos = ("Transformer", "posembed_input", "pos_embedding")
+    assert small[pos].shape == (1, 17, 192) and paper[pos].shape == (1, 197, 192)
+    assert {k: v.shape for k, v in small.items() if k != pos} == {k: v.shape for k, v in paper.items() if k != pos}
+    assert count_params(small) == count_params(paper) - 180 * 192 == vit_param_count(1, image_size=64)
+    y = jax.jit(ViTEncoder(image_size=64, depth=2).init_with_output)(key(0), uniform((2, 65, 69, 1)))[0]
+    assert y.shape == (2, 512) and bool(jnp.all(jnp.isfinite(y)))
+
+
 def test_squash_norm_below_one():
     u = normal((8,))
     s = (u / jnp.linalg.norm(u)) * jnp.linspace(0.1, 10.0, 10)[:, None]

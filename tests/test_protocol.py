@@ -93,6 +93,8 @@ def test_table3_encoders_are_planned_at_their_slowdown_and_the_vit_row_runs_its_
     assert vit.encoder_chunk == 50 and capsule.encoder_chunk == 0
     # the capsules see the protocol's own views (64 px), as the paper's see its 128 px ones
     assert capsule.capsule_size == capsule.image_size == 64 and vit.capsule_size == 128
+    # the scratch ViT too, without the paper's 224-px upsampling: 16 patches, not 196
+    assert vit.vit_size == vit.image_size == 64 and capsule.vit_size == 224
     assert (vit.num_envs * vit.num_steps // vit.num_minibatches) % vit.encoder_chunk == 0
 
 

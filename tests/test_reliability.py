@@ -96,6 +96,12 @@ BAD_VALUES = [
     (["--capsule-size", "39", "--encoder", "capsule-v"], "--capsule-size must be at least 40 (the stem's output must "
                                                           "hold one 9x9 primary-capsule window), got 39"),
     (["--capsule-size", "0", "--encoder", "capsule-v"], "--capsule-size must be a positive integer, got 0"),
+    (["--vit-size", "64"], "--vit-size is for the ViT encoders (--encoder vit-v, or vit with audio), got --encoder "
+                           "cnn with --modality depth"),
+    (["--vit-size", "72", "--encoder", "vit-v"], "--vit-size must be a multiple of the ViT's 16-px patch, got 72"),
+    (["--vit-size", "64", "--encoder", "vit", "--vit-weights", "w.npz"],
+     "--vit-size must be 224 with --vit-weights (the pretrained position embeddings hold 14x14 patches), got 64"),
+    (["--vit-size", "0", "--encoder", "vit-v"], "--vit-size must be a positive integer, got 0"),
     (["--precision", "fp16"], "argument --precision: invalid choice: 'fp16'"),
     (["--precision", "bf16", "--encoder", "vit-v"], "--precision bf16 covers the CNN encoders only"),
     (["--sweep", "lr=-1,1e-3"], "--sweep lr=-1.0: lr must be positive, got -1.0"),

@@ -74,10 +74,11 @@ def bench_fsa(batches, repeats) -> None:
 
 
 def bench_one(fusion, encoder, modality, env, batch, impl, repeats=3, fsa_impl="taylor", image_size=128,
-              capsule_size=128):
-    """Return (forward samples/s, forward+backward samples/s) on ``image_size``-px views."""
+              **sizes):
+    """Return (forward samples/s, forward+backward samples/s) on ``image_size``-px views; ``sizes``:
+    the encoders' own input sides (PolicyConfig's capsule_size, vit_size)."""
     policy = make_policy(fusion, encoder, modality, env, conv_impl=impl, fsa_impl=fsa_impl,
-                         visual_shape=(image_size, image_size), capsule_size=capsule_size)
+                         visual_shape=(image_size, image_size), **sizes)
     cfg = policy.config
     key = jax.random.key(0)
     obs = _random_obs(cfg, batch, key)
@@ -97,13 +98,14 @@ def bench_one(fusion, encoder, modality, env, batch, impl, repeats=3, fsa_impl="
     return batch / _timed(fwd, (params, obs), repeats), batch / _timed(bwd, (params, obs), repeats)
 
 
-def run_bench(fusions, encoders, modality, env, batches, impls, repeats, image_size=128, capsule_size=128) -> None:
+def run_bench(fusions, encoders, modality, env, batches, impls, repeats, image_size=128, capsule_size=128,
+              vit_size=224) -> None:
     print(f"backend={jax.default_backend()} devices={jax.devices()} auto conv={resolve_conv_impl()} "
-          f"views {image_size} px, capsule encoders at {capsule_size} px")
+          f"views {image_size} px, capsule encoders at {capsule_size} px, ViT encoders at {vit_size} px")
     print(f"{'fusion':7s} {'encoder':10s} {'B':>5s} {'conv':7s} {'fwd/s':>9s} {'fwd+bwd/s':>10s}")
     for fusion, encoder, b, impl in itertools.product(fusions, encoders, batches, impls):
         f, fb = bench_one(fusion, encoder, modality, env, b, impl, repeats, image_size=image_size,
-                          capsule_size=capsule_size)
+                          capsule_size=capsule_size, vit_size=vit_size)
         print(f"{fusion:7s} {encoder:10s} {b:5d} {impl:7s} {f:9.1f} {fb:10.1f}", flush=True)
 
 
@@ -122,6 +124,8 @@ def main(argv=None) -> None:
     ap.add_argument("--image-size", type=int, default=128, help="side of the views (the cpu protocol's: 64)")
     ap.add_argument("--capsule-size", type=int, default=128,
                     help="side the capsule encoders resize to (train --capsule-size; the cpu protocol's: 64)")
+    ap.add_argument("--vit-size", type=int, default=224,
+                    help="side the ViT encoders resize to (train --vit-size; the cpu protocol's: 64)")
     ap.add_argument("--bench-fsa", action="store_true", help="FSA direct vs moment form only")
     args = ap.parse_args(argv)
     if args.bench_fsa:
@@ -133,7 +137,7 @@ def main(argv=None) -> None:
         print_summary(args.fusion, args.encoder, args.modality, args.env)
     if args.bench:
         run_bench(args.fusion, args.encoder, args.modality[0], args.env[0], args.batch, args.impl,
-                  args.repeats, args.image_size, args.capsule_size)
+                  args.repeats, args.image_size, args.capsule_size, args.vit_size)
 
 
 if __name__ == "__main__":

@@ -63,7 +63,7 @@ from .fusion import FUSIONS, FusionSwitch, fused_dim, make_fusion, switch_dim
 from .gru import ScannedGRU
 from .initializers import orthogonal
 from .precision import PRECISIONS
-from .vit import ViTEncoder, check_vit_weights_file, load_vit_npz
+from .vit import PRETRAINED_VIT_SIZE, VIT_PATCH, ViTEncoder, check_vit_weights_file, load_vit_npz
 
 ENCODERS = ("cnn", "vit-v", "vit", "capsule-v", "capsule")
 ENV_AUDIO_SHAPES = {"replica": (65, 69, 2), "mp3d": (65, 26, 2)}
@@ -85,6 +85,7 @@ class PolicyConfig:
     fusions: tuple[str, ...] = ()  # the branches of fusion "switch" (empty otherwise)
     precision: str = "f32"  # "bf16": bf16 operands, f32 accumulation in the CNNs' and GRU input's products
     capsule_size: int = 128  # the side every capsule encoder resizes its input to (paper appendix A: 128)
+    vit_size: int = 224  # the side every ViT encoder resizes its input to: (vit_size/16)^2 patches (paper: 224)
 
     def __post_init__(self):
         object.__setattr__(self, "audio_shape", tuple(int(v) for v in self.audio_shape))
@@ -111,6 +112,12 @@ class PolicyConfig:
                              f"encoders run in f32), got encoder {self.encoder!r}")
         if self.capsule_size < min_capsule_size():
             raise ValueError(f"capsule_size must be at least {min_capsule_size()}, got {self.capsule_size}")
+        if self.vit_size < VIT_PATCH or self.vit_size % VIT_PATCH:
+            raise ValueError(f"vit_size must be a positive multiple of the {VIT_PATCH}-px patch, got {self.vit_size}")
+        if self.vit_weights is not None and self.vit_size != PRETRAINED_VIT_SIZE:
+            raise ValueError(f"vit_weights are {PRETRAINED_VIT_SIZE}-px weights (their position embeddings hold "
+                             f"{(PRETRAINED_VIT_SIZE // VIT_PATCH) ** 2} patches): vit_size must be "
+                             f"{PRETRAINED_VIT_SIZE}, got {self.vit_size}")
         if self.vit_weights is not None and not self.vit_encoders:
             raise ValueError("vit_weights needs a ViT encoder (encoder 'vit-v' or 'vit'), got encoder "
                              f"{self.encoder!r} with modality {self.modality!r}")
@@ -155,7 +162,11 @@ class PolicyConfig:
     def name(self) -> str:
         fusion = f"switch({'|'.join(self.fusions)})" if self.switch else self.fusion
         bf16 = "" if self.precision == "f32" else f"+{self.precision}"
-        return f"{fusion}+{self.encoder}+{self.modality}+{self.audio_shape[0]}x{self.audio_shape[1]}{bf16}"
+        # An encoder's input side when it is not the paper's, so that two runs differing only there differ in name.
+        kind = self.encoder.split("-")[0]
+        side, paper = {"vit": (self.vit_size, PRETRAINED_VIT_SIZE), "capsule": (self.capsule_size, 128)}.get(kind, (0, 0))
+        encoder = f"{self.encoder}@{side}px" if side != paper and self.encoders_of(kind) else self.encoder
+        return f"{fusion}+{encoder}+{self.modality}+{self.audio_shape[0]}x{self.audio_shape[1]}{bf16}"
 
 
 def _make_encoder(kind: str, hw: tuple[int, int], audio: bool, cfg: PolicyConfig, normalize=False):
@@ -163,7 +174,7 @@ def _make_encoder(kind: str, hw: tuple[int, int], audio: bool, cfg: PolicyConfig
         maker = make_audio_cnn if audio else make_visual_cnn
         return maker(hw[0], hw[1], impl=cfg.conv_impl, out_features=cfg.hidden_size, precision=cfg.precision)
     if kind == "vit":
-        return ViTEncoder(out_features=cfg.hidden_size, impl=cfg.conv_impl, normalize=normalize)
+        return ViTEncoder(out_features=cfg.hidden_size, image_size=cfg.vit_size, impl=cfg.conv_impl, normalize=normalize)
     if kind == "capsule":
         return CapsuleEncoder(out_features=cfg.hidden_size, image_size=cfg.capsule_size, impl=cfg.conv_impl)
     raise ValueError(kind)

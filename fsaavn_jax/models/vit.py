@@ -18,6 +18,12 @@ Parameter names follow Google's ``vit_jax`` checkpoints (``embedding``, ``cls``,
 ``MlpBlock_3/Dense_{0,1}``, ``Transformer/encoder_norm``), so that the public ViT-Ti/16 ``.npz``
 files (the ones timm's ``_load_weights`` also reads) load by name; see :func:`load_vit_npz`.
 Nothing is ever downloaded.
+
+``image_size`` (``PolicyConfig.vit_size``, ``--vit-size``) sets the side inputs are resized to,
+224 by default as in the paper: (size/16)^2 patches + the class token. The cpu protocol trains its
+scratch ViT at 64 px (16 patches, 17 tokens) because a 197-token ViT-Ti costs about 23x what a
+17-token one does there (docs/benchmarks.md, session 26); pretrained weights need 224, their
+position embeddings' size.
 """
 
 from __future__ import annotations
@@ -38,6 +44,9 @@ from .encoders import Conv2D
 # embedding, zero class token. The head is xavier too (vit_jax zero-inits it for classification,
 # which would make the 512-d feature identically zero at init).
 _dense_init = nn.initializers.xavier_uniform()
+
+VIT_PATCH = 16  # ViT-Ti/16's patch side
+PRETRAINED_VIT_SIZE = 224  # the input side the public ViT-Ti/16 weights (and the paper) use
 
 
 def resize_to(x: jax.Array, size: int) -> jax.Array:
@@ -103,8 +112,8 @@ class ViTEncoder(nn.Module):
     """
 
     out_features: int = 512
-    image_size: int = 224
-    patch_size: int = 16
+    image_size: int = PRETRAINED_VIT_SIZE
+    patch_size: int = VIT_PATCH
     width: int = 192
     depth: int = 12
     num_heads: int = 3
@@ -126,7 +135,7 @@ class ViTEncoder(nn.Module):
             name="embedding",
         )(x)
         b = x.shape[0]
-        x = x.reshape(b, -1, self.width)  # f32[B,196,192]
+        x = x.reshape(b, -1, self.width)  # f32[B,P,192], P = (image_size/16)^2 (196 at 224)
         cls = self.param("cls", nn.initializers.zeros, (1, 1, self.width))
         x = jnp.concatenate([jnp.broadcast_to(cls, (b, 1, self.width)), x], axis=1)
         x = Transformer(self.depth, self.num_heads, self.mlp_dim, name="Transformer")(x)
