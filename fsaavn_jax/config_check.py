@@ -143,14 +143,16 @@ def _cross_problems(c) -> list[tuple[str, str]]:
                                         f"9x9 primary-capsule window), got {capsule_size}"))
     vit_size = getattr(c, "vit_size", 224)  # likewise
     if vit_size != 224:
+        from fsaavn_jax.models.vit import PRETRAINED_VIT_SIZE as PAPER, VIT_PATCH as PATCH
+
         if not _encoders_of("vit", c.encoder, c.modality):
             out.append(("vit_size", f"is for the ViT encoders (--encoder vit-v, or vit with audio), got --encoder "
                                     f"{c.encoder} with --modality {c.modality}"))
-        elif vit_size % 16:
-            out.append(("vit_size", f"must be a multiple of the ViT's 16-px patch, got {vit_size}"))
+        elif vit_size % PATCH:
+            out.append(("vit_size", f"must be a multiple of the ViT's {PATCH}-px patch, got {vit_size}"))
         elif c.vit_weights is not None:
-            out.append(("vit_size", f"must be 224 with --vit-weights (the pretrained position embeddings hold 14x14 "
-                                    f"patches), got {vit_size}"))
+            out.append(("vit_size", f"must be {PAPER} with --vit-weights (the pretrained position embeddings hold "
+                                    f"{PAPER // PATCH}x{PAPER // PATCH} patches), got {vit_size}"))
     if c.vit_weights is not None and not _encoders_of("vit", c.encoder, c.modality):
         out.append(("vit_weights", f"needs a ViT encoder (--encoder vit-v, or vit), got --encoder {c.encoder} with "
                                    f"--modality {c.modality}"))

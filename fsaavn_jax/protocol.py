@@ -324,8 +324,8 @@ _CPU = Protocol(
     # at 64 px against 15.6x when resized to 128 (bench_models.py --image-size 64, B = 160, Zen 5, one core
     # shared with a training seed; docs/benchmarks.md). The scratch ViT likewise sees the 64-px views without the
     # paper's upsampling to 224 (session 26): 16 patches + the class token instead of 197 tokens, and the
-    # whole policy's forward + backward is 14.8x the CNN's per sample instead of about 390x (bench_models.py
-    # --image-size 64 --vit-size 64, B = 160, Zen 5, one core shared with a training seed). The upsampling
+    # whole policy's forward + backward is 14.8x the CNN's per sample instead of 202x (bench_models.py
+    # --image-size 64 --vit-size 64|224, B = 160, Zen 5, one core shared with a training seed). The upsampling
     # adds no information to a 64-px view, only tokens; the paper's 224 is what its pretrained ViT-Ti needs,
     # and ViTScratch-V has no pretrained weights.
     per_encoder={"vit-v": {"encoder_chunk": 50, "vit_size": 64}, "capsule-v": {"capsule_size": 64}},

@@ -21,9 +21,9 @@ Nothing is ever downloaded.
 
 ``image_size`` (``PolicyConfig.vit_size``, ``--vit-size``) sets the side inputs are resized to,
 224 by default as in the paper: (size/16)^2 patches + the class token. The cpu protocol trains its
-scratch ViT at 64 px (16 patches, 17 tokens) because a 197-token ViT-Ti costs about 23x what a
-17-token one does there (docs/benchmarks.md, session 26); pretrained weights need 224, their
-position embeddings' size.
+scratch ViT at 64 px (16 patches, 17 tokens): there a policy with the 197-token ViT-Ti costs about
+14x one with the 17-token one (docs/benchmarks.md, session 26). Pretrained weights need 224, the
+size their position embeddings hold.
 """
 
 from __future__ import annotations
