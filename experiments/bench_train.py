@@ -13,6 +13,8 @@ update's time.
     python experiments/bench_train.py --envs 16 64 --host-devices 2   # data parallel over 2 cores
     python experiments/bench_train.py --envs 5 --scenes builtin       # placeholder audio, text maps
     python experiments/bench_train.py --envs 5 --encoder-chunk 0 50   # encoders in chunks, A/B
+    python experiments/bench_train.py --envs 16 --image-size 64 --minibatches 4 --fusion concat \
+        --encoder vit-v --vit-size 64 --encoder-chunk 0 50     # Table 3's ViT row at the cpu protocol's sizes
     python experiments/bench_train.py --envs 16 --peer PEER.py --peer-python /path/to/torch/venv/bin/python
     python experiments/bench_train.py --envs 16 --image-size 64 --minibatches 4 --audio render table \
         --num-scenes 2 --max-nodes 24 --repeats 5           # rendered vs precomputed audio, interleaved
@@ -207,6 +209,10 @@ def main():
     ap.add_argument("--repeats", type=int, default=3, help="timed updates; the median is printed")
     ap.add_argument("--fusion", default="fsa", help="fusion (fsa, concat, emul, em, fsa2)")
     ap.add_argument("--modality", default="depth", help="depth, rgb, rgbd, blind")
+    ap.add_argument("--encoder", default="cnn", help="encoder set (cnn, vit-v, capsule-v, ...; Table 3)")
+    ap.add_argument("--vit-size", type=int, default=224, help="side a ViT encoder resizes to (cpu protocol: 64)")
+    ap.add_argument("--capsule-size", type=int, default=128,
+                    help="side a capsule encoder resizes to (cpu protocol: 64)")
     ap.add_argument("--image-size", type=int, default=128, help="side of the views")
     ap.add_argument("--hidden", type=int, default=512, help="GRU width")
     ap.add_argument("--host-devices", type=int, default=1, help="CPU devices (cores) to split the envs over")
@@ -287,7 +293,9 @@ def main():
         audio = sources[args.audio[0]]
     env = AVNavEnv(bank, EnvConfig(modality=args.modality, reward="soundspaces"))
     params = env.default_params.replace(audio=audio)
-    policies = {p: ActorCritic(policy_config_for(env, fusion=args.fusion, hidden_size=args.hidden, precision=p))
+    policies = {p: ActorCritic(policy_config_for(env, fusion=args.fusion, encoder=args.encoder, hidden_size=args.hidden,
+                                                 precision=p, vit_size=args.vit_size,
+                                                 capsule_size=args.capsule_size))
                 for p in args.precision}
     if len(args.audio) > 1:
         policy = policies[args.precision[0]]
@@ -332,7 +340,8 @@ def bench_audio_ab(args, env, params_by_audio, policy, n):
     base, other = programs[kinds[0]][3], programs[kinds[1]][3]
     return {
         "bench": "audio_ab", "num_envs": n, "rollout_steps": args.steps, "minibatches": args.minibatches,
-        "image_size": args.image_size, "hidden": args.hidden, "fusion": args.fusion, "repeats": args.repeats,
+        "image_size": args.image_size, "hidden": args.hidden, "fusion": args.fusion, "policy": policy.config.name,
+        "repeats": args.repeats,
         **{f"{k}_env_steps_per_s": round(steps / statistics.median(p[3]), 1) for k, p in programs.items()},
         **{f"{k}_update_s": [round(t, 2) for t in p[3]] for k, p in programs.items()},
         **{f"{k}_compile_s": round(p[2], 1) for k, p in programs.items()},
@@ -361,7 +370,7 @@ def bench_one(args, env, params, policy, n, chunk, chain, peer, peer_results):
         if est is None or est <= budget:
             break
         notes.append(f"encoder_chunk={chunk}: XLA estimate {est:.1f} GB > budget {budget:.1f} GB")
-        chunk = smaller_chunk(chunk, n * args.steps)
+        chunk = smaller_chunk(chunk, n // args.minibatches * args.steps)  # chunks split one minibatch
         if chunk is None:
             break
         del compiled, runner, trainer
@@ -422,6 +431,7 @@ def bench_one(args, env, params, policy, n, chunk, chain, peer, peer_results):
         "num_envs": n,
         "rollout_steps": args.steps,
         "fusion": args.fusion,
+        "policy": policy.config.name,
         "modality": args.modality,
         "image_size": args.image_size,
         "hidden": args.hidden,
