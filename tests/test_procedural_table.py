@@ -142,6 +142,8 @@ def test_cache_is_reused_and_rebuilt_when_an_input_changes(small, tmp_path, monk
     assert (first.built, first.cache_hits) == (1, 0)
     files = sorted(tmp_path.rglob("*.npz"))
     assert len(files) == 1
+    # The builder serves its table mapped from the file it wrote (store_table), as a reader does.
+    assert isinstance(a.values.base, np.memmap) or isinstance(a.values, np.memmap)
 
     real_build = pt.render_scene_table
 
@@ -169,7 +171,10 @@ def test_cache_is_reused_and_rebuilt_when_an_input_changes(small, tmp_path, monk
     moved = sets.ProceduralScene(ps.scene, plan, ps.node_room)
     assert pt.scene_table_key(moved, clips[0], "uint8") != pt.scene_table_key(ps, clips[0], "uint8")
 
-    # A damaged file is reported and rebuilt.
+    # A damaged file is reported and rebuilt. (Damaged in place here, which this project never does:
+    # its writes are atomic renames. A run that still mapped the file would crash on the lost pages
+    # (SIGBUS), so the tables compared below are copied first; docs/audio.md.)
+    a = pt.SceneTable(values=np.array(a.values), scale=a.scale)
     files[0].write_bytes(files[0].read_bytes()[:1000])
     rep = pt.BuildReport()
     with pytest.warns(UserWarning, match="rebuilding"):

@@ -17,8 +17,10 @@ from fsaavn_jax.audio.spectrogram_table import (
     quantize,
     quantize_per_clip,
     read_table,
+    store_table,
     write_table,
 )
+from fsaavn_jax.checked_npz import read_checked_npz
 
 T = 16000  # 1 s at MP3D's rate keeps the test fast
 N = 3
@@ -113,3 +115,56 @@ def test_cache_is_atomic_keyed_and_checksummed(tmp_path):
     path.write_bytes(b"PK\x03\x04 truncated")
     with pytest.raises(TableCacheError, match="unreadable or truncated"):
         read_table(path, "key-1")
+
+
+@pytest.mark.parametrize("order", ["C", "F"])
+def test_read_table_maps_the_values_from_the_file_and_verifies_them(tmp_path, order):
+    rng = np.random.default_rng(1)
+    values = np.asarray(rng.standard_normal((3, 4, 3, 5, 2)), np.float16, order=order)
+    arrays = {"values": values, "scale": np.asarray(0.25, np.float32), "rir_mask": np.eye(3, dtype=bool)}
+    path = tmp_path / "x.npz"
+    got = store_table(path, "k", arrays)
+    assert isinstance(got["values"], np.memmap) and not got["values"].flags.writeable
+    assert not isinstance(got["rir_mask"], np.memmap)  # only the values are mapped
+    np.testing.assert_array_equal(got["values"], values)
+    assert got["values"].dtype == np.float16 and got["values"].shape == values.shape
+    eager = read_checked_npz(path, TableCacheError)  # nothing mapped: the same arrays
+    assert sorted(k for k in eager if not k.startswith("meta.")) == sorted(got)
+    assert all(np.array_equal(eager[k], got[k]) for k in got)
+    # A flipped byte inside the mapped values still fails the checksum.
+    raw = bytearray(path.read_bytes())
+    i = raw.find(values.tobytes(order="A"))
+    assert i > 0
+    raw[i + 7] ^= 0x40
+    path.write_bytes(bytes(raw))
+    with pytest.raises(TableCacheError, match="checksum"):
+        read_table(path, "k")
+
+
+def test_a_compressed_or_cut_member_cannot_be_mapped(tmp_path):
+    path = tmp_path / "c.npz"
+    np.savez_compressed(path, values=np.zeros(100, np.uint8))
+    with pytest.raises(TableCacheError, match="unreadable.*compressed"):
+        read_checked_npz(path, TableCacheError, "table cache file", mmap=("values",))
+    # A file cut inside the values, its zip directory rewritten so that only the data is short.
+    path = tmp_path / "cut.npz"
+    write_table(path, "k", {"values": np.arange(4096, dtype=np.uint8), "scale": np.asarray(1.0, np.float32)})
+    raw = path.read_bytes()
+    import zipfile
+    with zipfile.ZipFile(path) as z:
+        info = z.getinfo("values.npy")
+    short = raw[:info.header_offset + 200]  # local header, .npy header and a little data
+    path.write_bytes(short)
+    with pytest.raises(TableCacheError, match="unreadable or truncated"):
+        read_table(path, "k")
+
+
+def test_one_sound_stays_a_view_of_its_entry_and_several_are_stacked():
+    a = {"values": np.arange(24, dtype=np.uint8).reshape(2, 1, 2, 3, 2), "scale": np.asarray(2.0, np.float32)}
+    b = {"values": a["values"] + 1, "scale": np.asarray(3.0, np.float32)}
+    one = SceneTable.of_sounds([a])
+    assert one.values.shape == (1,) + a["values"].shape and np.shares_memory(one.values, a["values"])
+    both = SceneTable.of_sounds([a, b])
+    np.testing.assert_array_equal(both.values, np.stack([a["values"], b["values"]]))
+    np.testing.assert_array_equal(both.scale, [2.0, 3.0])
+    assert both.num_nodes == 2

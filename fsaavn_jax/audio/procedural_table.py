@@ -66,7 +66,7 @@ from fsaavn_jax.audio.spectrogram_table import (
     check_dtype,
     quantize_per_clip,
     read_table,
-    write_table,
+    store_table,
 )
 from fsaavn_jax.audio.tap_bank import TapBank, split_clips
 from fsaavn_jax.cli_errors import UsageError
@@ -267,12 +267,10 @@ def scene_table(ps, clips: np.ndarray, sound_names: Sequence[str], *, dtype: str
         report.built += len(todo)
         report.spectrograms += len(todo) * n * NUM_HEADINGS * n
         for i, j in enumerate(todo):
-            cached[j] = dict(values=values[i], scale=np.asarray(scales[i]))
-            if use_cache:
-                write_table(paths[j], keys[j], cached[j])
+            entry = dict(values=values[i], scale=np.asarray(scales[i]))
+            cached[j] = store_table(paths[j], keys[j], entry) if use_cache else entry
         del values
-    return SceneTable(values=np.stack([cached[j]["values"] for j in range(len(sound_names))]),
-                      scale=np.array([cached[j]["scale"] for j in range(len(sound_names))], np.float32))
+    return SceneTable.of_sounds([cached[j] for j in range(len(sound_names))])
 
 
 def scene_tables(scenes, sound_split: str, sound_subset: str, *, dtype: str = "uint8", cache_dir=None,

@@ -31,7 +31,10 @@ needs (telephone: 1); ``docs/soundspaces.md`` gives the measured figures and the
 Cache: ``write_table`` / ``read_table`` store one scene's table for one sound as an uncompressed
 ``.npz`` written to a temporary file in the same directory and renamed into place (``os.replace``,
 atomic, as ``scenes/sets.py`` does), with a key the caller derives from its inputs; a file whose key
-or checksum disagrees is reported and rebuilt by the caller.
+or checksum disagrees is reported and rebuilt by the caller. ``read_table`` maps a table's values
+from the file instead of reading them (``checked_npz``: processes that read the same table share one
+copy of it in the page cache), and ``store_table`` writes a newly built table and maps it back, so
+that its builder shares it too.
 """
 
 from __future__ import annotations
@@ -192,17 +195,25 @@ def write_table(path, key: str, arrays: dict[str, np.ndarray]) -> Path:
 
 
 def read_table(path, key: str) -> dict[str, np.ndarray]:
-    """Read a file written by ``write_table`` for the same ``key``.
+    """Read a file written by ``write_table`` for the same ``key``; its ``values`` are a read-only
+    memory map of the file (module docstring), the other arrays are read.
 
     Raises:
       TableCacheError: unreadable or truncated file, failed checksum, another key or table version.
     """
-    arrays = read_checked_npz(path, TableCacheError, "table cache file")
+    arrays = read_checked_npz(path, TableCacheError, "table cache file", mmap=("values",))
     if int(arrays.pop("meta.version", -1)) != TABLE_VERSION:
         raise TableCacheError(f"table cache file {path} was written by another table version")
     if str(arrays.pop("meta.key")) != key:
         raise TableCacheError(f"table cache file {path} was built from other inputs (key mismatch)")
     return arrays
+
+
+def store_table(path, key: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``write_table``, then the table as ``read_table`` gives it: the values mapped from the file,
+    so the process that built them no longer holds its own copy once the caller drops ``arrays``."""
+    write_table(path, key, arrays)
+    return read_table(path, key)
 
 
 # -------------------------------------------------------------------------------------- serving
@@ -216,6 +227,14 @@ class SceneTable:
     @property
     def num_nodes(self) -> int:
         return int(self.values.shape[1])
+
+    @classmethod
+    def of_sounds(cls, entries: Sequence[dict[str, np.ndarray]]) -> "SceneTable":
+        """The table of M per-sound cache entries (``values`` [N, 4, N, 65, F, 2], ``scale`` f32[]),
+        in order. One sound's values stay a view (of the mapped cache file, ``read_table``);
+        several are stacked, which copies them into the process's memory."""
+        values = entries[0]["values"][None] if len(entries) == 1 else np.stack([e["values"] for e in entries])
+        return cls(values=values, scale=np.array([e["scale"] for e in entries], np.float32))
 
 
 @struct.dataclass

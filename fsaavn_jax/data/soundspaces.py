@@ -83,7 +83,7 @@ from fsaavn_jax.audio.spectrogram_table import (
     build_scene_table,
     check_dtype,
     read_table,
-    write_table,
+    store_table,
 )
 from fsaavn_jax.conventions import NUM_HEADINGS
 from fsaavn_jax.scenes.episodes import EpisodeTable
@@ -738,9 +738,7 @@ def load_scene(data_dir, dataset: str, scene: str, clips: np.ndarray, sound_name
         built = _build_tables(folder, ids, rirs.pair_mask, clips[todo], info.sample_rate, dtype, on_bad_rir,
                               progress, desc=f"{dataset}/{scene} spectrograms")
         for j, entry in zip(todo, built):
-            cached[j] = entry
-            if use_cache:
-                write_table(paths[j], keys[j], entry)
+            cached[j] = store_table(paths[j], keys[j], entry) if use_cache else entry
     table, mask, gains, bad = _merge_tables(cached, paths)
     try:
         sc = Scene.from_graph(xy, edges, info.grid_size, name=f"{dataset}/{scene}", depth=depth, rgb=rgb,
@@ -864,8 +862,7 @@ def _merge_tables(cached: dict[int, dict], paths: list[Path]):
         if not np.array_equal(cached[j]["rir_mask"], mask):
             raise SoundSpacesError(f"{paths[j]}: cached mask disagrees with {paths[0]}; delete the cache folder "
                                    f"{paths[0].parent}")
-    table = SceneTable(values=np.stack([cached[j]["values"] for j in range(len(paths))]),
-                       scale=np.array([cached[j]["scale"] for j in range(len(paths))], np.float32))
+    table = SceneTable.of_sounds([cached[j] for j in range(len(paths))])
     return table, mask, first["gains"].astype(np.float32), first["bad_files"].astype(np.int64)
 
 
