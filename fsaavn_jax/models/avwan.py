@@ -160,29 +160,22 @@ class AVWaNConfig(WaypointNetConfig):
         return f"avwan+gm{self.gm_size}+am{self.am_size}+{self.audio_shape[0]}x{self.audio_shape[1]}"
 
 
-class AVWaNPolicy(nn.Module):
-    """(hidden f32[B,H], (obs [T,B,...], done bool[T,B])) -> (hidden, masked logits f32[T,B,M*M], value f32[T,B])."""
+def leading_axes(obs: Any):
+    """(the observations' leading axes ([T, B] or [B]), a function f32[*lead, ...] -> f32[prod(lead), ...])."""
+    lead = obs["spectrogram"].shape[:-3]
+    return lead, (lambda x: x.astype(jnp.float32).reshape((-1,) + x.shape[len(lead):]))
 
-    config: AVWaNConfig = AVWaNConfig()
 
-    def setup(self):
-        c = self.config
-        self.audio_encoder = make_cnn(c.audio_shape[:2], audio_cnn_layers(*c.audio_shape[:2]), c.hidden_size,
-                                      c.conv_impl)
-        self.gm_encoder = make_cnn((c.gm_size, c.gm_size), gm_cnn_layers(c.gm_size), c.hidden_size, c.conv_impl)
-        self.am_encoder = make_cnn((c.am_size, c.am_size), am_cnn_layers(), c.hidden_size, c.conv_impl)
+class WaypointPolicy(nn.Module):
+    """What AV-WaN and CMHM share after their encoders: ``embed(obs)`` f32[T,B,3H] (the subclass's)
+    -> GRU -> the actor's logits over the action map, masked to the waypoints it allows, and the
+    critic. (hidden f32[B,H], (obs [T,B,...], done bool[T,B])) -> (hidden, masked logits
+    f32[T,B,M*M], value f32[T,B]). A subclass's ``setup`` builds its encoders and calls ``heads``."""
+
+    def heads(self, c: WaypointNetConfig) -> None:
         self.gru = ScannedGRU(c.hidden_size)
         self.actor = nn.Dense(c.num_actions, kernel_init=orthogonal(0.01), bias_init=nn.initializers.zeros)
         self.critic = nn.Dense(1, kernel_init=orthogonal(1.0), bias_init=nn.initializers.zeros)
-
-    def embed(self, obs: Any) -> jax.Array:
-        """f32[..., 3H]: [audio, gm, am] features (``AudioNavBaselineNet.forward``'s order)."""
-        spec = obs["spectrogram"].astype(jnp.float32)
-        lead = spec.shape[:-3]
-        flat = lambda x: x.astype(jnp.float32).reshape((-1,) + x.shape[len(lead):])  # noqa: E731
-        x = jnp.concatenate([self.audio_encoder(flat(spec)), self.gm_encoder(flat(obs["gm"])),
-                             self.am_encoder(flat(obs["am"]))], axis=-1)
-        return x.reshape(lead + x.shape[-1:])
 
     def __call__(self, hidden: jax.Array, xs: tuple[Any, jax.Array]):
         obs, done = xs
@@ -194,6 +187,27 @@ class AVWaNPolicy(nn.Module):
     def initialize_carry(batch: int, hidden_size: int = 512) -> jax.Array:
         """Zero hidden state f32[batch, hidden_size]."""
         return ScannedGRU.initialize_carry(batch, hidden_size)
+
+
+class AVWaNPolicy(WaypointPolicy):
+    """``WaypointPolicy`` with AV-WaN's encoders: spectrogram, geometric map ``gm`` and acoustic map ``am``."""
+
+    config: AVWaNConfig = AVWaNConfig()
+
+    def setup(self):
+        c = self.config
+        self.audio_encoder = make_cnn(c.audio_shape[:2], audio_cnn_layers(*c.audio_shape[:2]), c.hidden_size,
+                                      c.conv_impl)
+        self.gm_encoder = make_cnn((c.gm_size, c.gm_size), gm_cnn_layers(c.gm_size), c.hidden_size, c.conv_impl)
+        self.am_encoder = make_cnn((c.am_size, c.am_size), am_cnn_layers(), c.hidden_size, c.conv_impl)
+        self.heads(c)
+
+    def embed(self, obs: Any) -> jax.Array:
+        """f32[..., 3H]: [audio, gm, am] features (``AudioNavBaselineNet.forward``'s order)."""
+        lead, flat = leading_axes(obs)
+        x = jnp.concatenate([self.audio_encoder(flat(obs["spectrogram"])), self.gm_encoder(flat(obs["gm"])),
+                             self.am_encoder(flat(obs["am"]))], axis=-1)
+        return x.reshape(lead + x.shape[-1:])
 
     def dummy_obs(self, t: int = 1, b: int = 1) -> dict[str, jax.Array]:
         """Zero observations [t, b, ...] with the keys this policy reads: ``WaypointNetConfig.zero_obs``

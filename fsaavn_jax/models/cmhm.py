@@ -48,18 +48,17 @@ from jax import lax
 from .avwan import (
     MAP_CHANNELS,
     WaypointNetConfig,
-    action_mask,
+    WaypointPolicy,
     audio_cnn_layers,
     avwan_visual_cnn_layers,
     gm_cnn_layers,
+    leading_axes,
     make_cnn,
-    masked_logits,
 )
 from fsaavn_jax.envs.maps import mean_pool  # the map's pooling (MapConfig.gm_pool), applied to the mask
 
 from .encoders import Conv2D, cnn_output_hw, visual_input
-from .gru import ScannedGRU
-from .initializers import orthogonal, soundspaces_kaiming
+from .initializers import soundspaces_kaiming
 from .policy import dummy_obs  # reads only audio_shape, visual_shape and modality
 
 # (features, (kh, kw), (sh, sw), transposed) of each layer; every layer is followed by a ReLU.
@@ -334,8 +333,8 @@ class CMHMConfig(WaypointNetConfig):
         return f"cmhm+{self.modality}+gm{self.gm_size}+{self.audio_shape[0]}x{self.audio_shape[1]}"
 
 
-class CMHMPolicy(nn.Module):
-    """(hidden f32[B,H], (obs [T,B,...], done bool[T,B])) -> (hidden, masked logits f32[T,B,M*M], value f32[T,B]).
+class CMHMPolicy(WaypointPolicy):
+    """``WaypointPolicy`` with CMHM's encoders and its auxiliary reconstruction.
 
     obs: ``spectrogram`` f32[65,F,2], ``gm`` f32[200,200,2], ``depth`` f32[H,W,1] (or ``rgb``),
     ``action_map`` f32[M,M,1] (leading [T,B]).
@@ -349,18 +348,11 @@ class CMHMPolicy(nn.Module):
         self.audio_visual_encoder = make_cnn((c.gm_size, c.gm_size), gm_cnn_layers(c.gm_size), c.hidden_size,
                                              c.conv_impl)
         self.visual_encoder = make_cnn(c.visual_shape, avwan_visual_cnn_layers(), c.hidden_size, c.conv_impl)
-        self.gru = ScannedGRU(c.hidden_size)
-        self.actor = nn.Dense(c.num_actions, kernel_init=orthogonal(0.01), bias_init=nn.initializers.zeros)
-        self.critic = nn.Dense(1, kernel_init=orthogonal(1.0), bias_init=nn.initializers.zeros)
-
-    def _flat(self, obs: Any):
-        spec = obs["spectrogram"].astype(jnp.float32)
-        lead = spec.shape[:-3]
-        return lead, (lambda x: x.astype(jnp.float32).reshape((-1,) + x.shape[len(lead):]))
+        self.heads(c)
 
     def embed(self, obs: Any) -> jax.Array:
         """f32[..., 3H]: [audio, audio-visual, visual] features (the reference's order)."""
-        lead, flat = self._flat(obs)
+        lead, flat = leading_axes(obs)
         audio, mask = self.audio_autoencoder(flat(obs["spectrogram"]))
         mask = jax.vmap(mean_pool, in_axes=(0, None))(mask, self.config.mask_pool)  # as the map (gm_pool)
         av = self.audio_visual_encoder(jnp.concatenate([flat(obs["gm"]), mask], axis=-1))
@@ -368,15 +360,9 @@ class CMHMPolicy(nn.Module):
         x = jnp.concatenate([audio, av, visual], axis=-1)
         return x.reshape(lead + x.shape[-1:])
 
-    def __call__(self, hidden: jax.Array, xs: tuple[Any, jax.Array]):
-        obs, done = xs
-        hidden, states = self.gru(hidden, (self.embed(obs), done))
-        logits = masked_logits(self.actor(states), action_mask(obs))
-        return hidden, logits, self.critic(states)[..., 0]
-
     def reconstruction(self, obs: Any) -> jax.Array:
         """The decoder's spectrogram f32[..., 65, F, 2] (the auxiliary branch)."""
-        lead, flat = self._flat(obs)
+        lead, flat = leading_axes(obs)
         rec = self.audio_autoencoder.reconstruct(flat(obs["spectrogram"]))
         return rec.reshape(lead + rec.shape[1:])
 
@@ -387,10 +373,6 @@ class CMHMPolicy(nn.Module):
     def _init_all(self, hidden, xs):
         self.reconstruction(xs[0])  # creates the decoder's parameters, which __call__ never uses
         return self(hidden, xs)
-
-    @staticmethod
-    def initialize_carry(batch: int, hidden_size: int = 512) -> jax.Array:
-        return ScannedGRU.initialize_carry(batch, hidden_size)
 
     def dummy_obs(self, t: int = 1, b: int = 1) -> dict[str, jax.Array]:
         """Zero observations [t, b, ...] with the keys this policy reads: ``WaypointNetConfig.zero_obs``
