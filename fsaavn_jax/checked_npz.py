@@ -61,7 +61,7 @@ def _member_memmap(path: Path, info: zipfile.ZipInfo) -> np.ndarray:
     """The ``.npy`` member ``info`` of the zip ``path`` as a read-only memory map.
 
     Raises ValueError when the member is compressed, its headers are damaged, or the file ends
-    before the member's data does (a truncated file)."""
+    before the member's data does (``np.memmap``'s own check: a truncated file)."""
     if info.compress_type != zipfile.ZIP_STORED:
         raise ValueError(f"member {info.filename} is compressed and cannot be memory-mapped")
     with open(path, "rb") as f:
@@ -79,9 +79,6 @@ def _member_memmap(path: Path, info: zipfile.ZipInfo) -> np.ndarray:
         offset = f.tell()
     if dtype.hasobject:
         raise ValueError(f"member {info.filename} holds Python objects")
-    end = offset + int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-    if end > path.stat().st_size:
-        raise ValueError(f"member {info.filename} ends at byte {end}, past the file's end")
     return np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=shape, order="F" if fortran else "C")
 
 

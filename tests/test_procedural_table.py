@@ -143,7 +143,7 @@ def test_cache_is_reused_and_rebuilt_when_an_input_changes(small, tmp_path, monk
     files = sorted(tmp_path.rglob("*.npz"))
     assert len(files) == 1
     # The builder serves its table mapped from the file it wrote (store_table), as a reader does.
-    assert isinstance(a.values.base, np.memmap) or isinstance(a.values, np.memmap)
+    assert isinstance(a.values, np.memmap)
 
     real_build = pt.render_scene_table
 

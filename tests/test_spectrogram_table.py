@@ -1,6 +1,8 @@
 """Dense spectrogram tables: exact against scipy's convolution, the storage error bounds, padding and
 serving under jit/vmap, and the atomic, keyed cache."""
 
+import zipfile
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -146,11 +148,10 @@ def test_a_compressed_or_cut_member_cannot_be_mapped(tmp_path):
     np.savez_compressed(path, values=np.zeros(100, np.uint8))
     with pytest.raises(TableCacheError, match="unreadable.*compressed"):
         read_checked_npz(path, TableCacheError, "table cache file", mmap=("values",))
-    # A file cut inside the values, its zip directory rewritten so that only the data is short.
+    # A file cut inside the values (the zip directory at its end is lost with them).
     path = tmp_path / "cut.npz"
     write_table(path, "k", {"values": np.arange(4096, dtype=np.uint8), "scale": np.asarray(1.0, np.float32)})
     raw = path.read_bytes()
-    import zipfile
     with zipfile.ZipFile(path) as z:
         info = z.getinfo("values.npy")
     short = raw[:info.header_offset + 200]  # local header, .npy header and a little data
