@@ -36,7 +36,6 @@ every statistic's mean/min/median/max and the setup.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -46,7 +45,7 @@ import jax
 import jax.numpy as jnp
 
 from fsaavn_jax.analysis.attention import policy_uniformity, summary, token_count
-from fsaavn_jax.analysis.impact import rollout
+from fsaavn_jax.analysis.impact import analysis_env, rollout
 from fsaavn_jax.envs.avnav import MODALITIES
 from fsaavn_jax.models.fusion import ATTENTION_FUSIONS
 from fsaavn_jax.models.policy import ActorCritic, init_policy
@@ -158,7 +157,7 @@ def main(argv=None):
         if fusion not in ATTENTION_FUSIONS:
             sys.exit(f"{args.run} uses fusion {fusion!r}, which has no attention; the attention fusions are "
                      f"{', '.join(ATTENTION_FUSIONS)}")
-        env, env_params, _ = runs.build_env(dataclasses.replace(run.config, audio="render"), args.scene_split)
+        env, env_params = analysis_env(run, args.scene_split)
         obs = None if args.features != "rollout" else collect(policy, params, env, env_params, args)
         setup = dict(run=os.path.abspath(args.run), update=run.update, seed=run.seeds[args.seed_index],
                      scene_split=args.scene_split, config=dict(vars(run.config)))

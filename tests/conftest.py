@@ -44,6 +44,31 @@ def _scene_and_compile_caches_in_tmp(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def untrained_run():
+    """``untrained_run(config)``: a run directory of the resolved TrainConfig ``config`` (under
+    ``config.out``) holding its config.json and the checkpoint of update 0, without training."""
+    import dataclasses
+    import json
+
+    def make(config) -> str:
+        from fsaavn_jax.checkpoint import Checkpointer
+        from fsaavn_jax.ppo import make_train
+        from fsaavn_jax.runs import build
+
+        run_dir = os.path.join(config.out, config.name)
+        os.makedirs(run_dir)
+        with open(os.path.join(run_dir, "config.json"), "w") as fh:
+            json.dump(dataclasses.asdict(config), fh)
+        env, env_params, policy, ppo, _ = build(config)
+        ckpt = Checkpointer(run_dir)
+        ckpt.save(0, make_train(ppo, env, env_params, policy).init(jax.random.PRNGKey(0)))
+        ckpt.close()
+        return run_dir
+
+    return make
+
+
+@pytest.fixture(scope="session")
 def experiment():
     """``experiment("paper_tables")``: a script of ``experiments/`` loaded as a module (the folder is
     not a package, and putting it on ``sys.path`` would leak into every other test)."""

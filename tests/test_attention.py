@@ -3,7 +3,6 @@ computations written from Eq. 1 and the definitions; and experiments/attention_u
 
 import dataclasses
 import json
-import os
 
 import jax
 import jax.numpy as jnp
@@ -147,25 +146,8 @@ def test_policy_uniformity_picks_the_fusion_and_refuses_what_has_no_attention():
 # ------------------------------------------------------------------------ the experiments script
 
 
-def _untrained_run(config) -> str:
-    """A run directory of ``config`` (resolved) holding config.json and the checkpoint of update 0."""
-    from fsaavn_jax.checkpoint import Checkpointer
-    from fsaavn_jax.ppo import make_train
-    from fsaavn_jax.runs import build
-
-    run_dir = os.path.join(config.out, config.name)
-    os.makedirs(run_dir)
-    with open(os.path.join(run_dir, "config.json"), "w") as fh:
-        json.dump(dataclasses.asdict(config), fh)
-    env, env_params, policy, ppo, _ = build(config)
-    ckpt = Checkpointer(run_dir)
-    ckpt.save(0, make_train(ppo, env, env_params, policy).init(jax.random.PRNGKey(0)))
-    ckpt.close()
-    return run_dir
-
-
 @pytest.mark.slow  # builds an env, a trainer and rollouts for each reading: about a minute on 2 cores
-def test_script_at_init_and_on_a_run(tmp_path, experiment):
+def test_script_at_init_and_on_a_run(tmp_path, experiment, untrained_run):
     script = experiment("attention_uniformity")
     from fsaavn_jax.runs import TrainConfig, resolve
 
@@ -180,7 +162,7 @@ def test_script_at_init_and_on_a_run(tmp_path, experiment):
     # An untrained tiny-preset run directory (config.json and the checkpoint of update 0), fsa4.
     config = resolve(TrainConfig(preset="tiny", out=str(tmp_path), name="fsa4", num_envs=2, num_steps=4,
                                  num_updates=1, modality="blind", fusion="fsa4"))
-    run_dir = _untrained_run(config)
+    run_dir = untrained_run(config)
     out = tmp_path / "run.json"
     script.main(["--run", run_dir, "--num-envs", "2", "--num-steps", "3", "--json", str(out)])
     got = json.loads(out.read_text())
@@ -189,5 +171,5 @@ def test_script_at_init_and_on_a_run(tmp_path, experiment):
     assert got["setup"]["update"] == 0
     with pytest.raises(SystemExit):  # concat has no attention
         config = dataclasses.replace(config, name="concat", fusion="concat")
-        concat_dir = _untrained_run(config)
+        concat_dir = untrained_run(config)
         script.main(["--run", concat_dir, "--num-envs", "2", "--num-steps", "3"])

@@ -1,5 +1,6 @@
 """Impact scores (paper section 5.4): properties, constructed policies, and the per-step replay."""
 
+import dataclasses
 import functools
 
 import jax
@@ -184,3 +185,84 @@ def test_episodes_cuts_complete_episodes():
     done[2, 0], first[3, 0] = True, True  # env 0: 0..2, then 3.. unfinished
     done[5, 1] = True  # env 1: 0..5
     assert impact.episodes(first, done) == [(0, 0, 3), (1, 0, 6)]
+
+
+def test_scores_in_step_batches_equal_the_whole_vmap(setup):
+    """``batch_steps`` bounds the memory only: 4 steps at a time (10 = 4 + 4 + 2) give the same scores.
+
+    With a threefry key, whose draws do not depend on how they are batched (the rbg keys of the
+    other tests are faster to compile but draw other bits under another vmap batch shape)."""
+    score = jax.jit(impact.impact_scores, static_argnames=("policy", "num_noise", "batch_steps"))
+    k = jax.random.key(9, impl="threefry2x32")
+    whole = score(setup["policy"], setup["params"], setup["traj"], k, num_noise=K)
+    parts = score(setup["policy"], setup["params"], setup["traj"], k, num_noise=K, batch_steps=4)
+    for name in whole._fields:
+        np.testing.assert_allclose(np.asarray(getattr(parts, name)), np.asarray(getattr(whole, name)),
+                                   rtol=1e-5, atol=1e-6, err_msg=name)
+
+
+def test_summarize_against_a_hand_computed_rollout():
+    """Two envs, 5 steps: env 0 has episodes 0..1 and 2..4, env 1 one unfinished episode; step (4, 1)
+    has no impact at all (D_V = D_A = 0) and is left out of every figure."""
+    first = np.array([[1, 1], [0, 0], [1, 0], [0, 0], [0, 0]], bool)
+    done = np.array([[0, 0], [1, 0], [0, 0], [0, 0], [1, 0]], bool)
+    action = np.array([[1, 2], [1, 1], [3, 1], [1, 0], [0, 0]], np.int32)
+    d_a = np.array([[3, 1], [1, 1], [2, 1], [2, 3], [1, 0]], np.float32)
+    d_v = np.array([[1, 1], [1, 3], [2, 3], [6, 1], [3, 0]], np.float32)
+    audio = np.where(d_a + d_v > 0, d_a / np.maximum(d_a + d_v, 1), 0)
+    traj = impact.Rollout(obs={}, first=first, hidden=None, state=None, logits=None, action=action, done=done,
+                          reward=None, scene=None, node=None, heading=None, target=None)
+    scores = impact.ImpactScores(visual=1 - audio, audio=audio, visual_raw=d_v, audio_raw=d_a)
+    s = impact.summarize(traj, scores)
+    # Shares: env 0 0.75, 0.5 | 0.5, 0.25, 0.25; env 1 0.5, 0.25, 0.25, 0.75, (none).
+    assert (s["steps"], s["scored_steps"], s["episodes"]) == (10, 9, 2)
+    np.testing.assert_allclose(s["audio_share"], (0.75 + 0.5 + 0.5 + 0.25 + 0.25 + 0.5 + 0.25 + 0.25 + 0.75) / 9)
+    np.testing.assert_allclose(s["audio_dominant"], 2 / 9)
+    # Complete episodes: [0.75, 0.5] (sd 0.125) and [0.5, 0.25, 0.25] (sd 0.1179).
+    sd2 = np.std([0.5, 0.25, 0.25])
+    np.testing.assert_allclose(s["within_episode_sd"], (0.125 + sd2) / 2)
+    np.testing.assert_allclose(s["between_episode_sd"], np.std([0.625, 1 / 3]))
+    np.testing.assert_allclose(s["audio_raw_median"], 1.0)  # D_A scored: five 1s, two 2s, two 3s
+    np.testing.assert_allclose(s["visual_raw_median"], 2.0)  # D_V scored: 1 1 1 1 2 3 3 3 6
+    by = s["audio_share_by_action"]
+    np.testing.assert_allclose(by["FORWARD"], (0.75 + 0.5 + 0.25 + 0.25 + 0.25) / 5)
+    np.testing.assert_allclose(by["STOP"], (0.25 + 0.75) / 2)  # step (4, 1) took STOP but is not scored
+    np.testing.assert_allclose([by["LEFT"], by["RIGHT"]], [0.5, 0.5])
+
+
+def test_analysis_config_plays_table_runs_on_the_render_off_their_training_env():
+    from fsaavn_jax.runs import TrainConfig
+
+    table = TrainConfig(audio="table", name="x")
+    assert impact.analysis_config(table, None) is table
+    played = impact.analysis_config(table, "test")
+    assert played.audio == "render" and dataclasses.replace(played, audio="table") == table
+    render = TrainConfig(audio="render", name="x")
+    assert impact.analysis_config(render, "test") is render
+
+
+@pytest.mark.slow  # builds two tiny-preset trainers and scores their rollouts: about a minute on 2 cores
+def test_impact_table_script_on_two_runs(tmp_path, experiment, untrained_run):
+    import json
+
+    from fsaavn_jax.runs import TrainConfig, resolve
+
+    script = experiment("impact_table")
+    dirs = []
+    for fusion in ("fsa", "concat"):
+        config = resolve(TrainConfig(preset="tiny", out=str(tmp_path), name=fusion, num_envs=2, num_steps=4,
+                                     num_updates=1, modality="rgb", fusion=fusion))
+        dirs.append(untrained_run(config))
+    out, md = tmp_path / "impact.json", tmp_path / "impact.md"
+    script.main(["--runs", *dirs, "--scene-split", "test", "--num-envs", "3", "--num-steps", "7",
+                 "--num-noise", "2", "--batch-steps", "3", "--json", str(out), "--md", str(md)])
+    got = json.loads(out.read_text())
+    assert [r["policy"].split("+")[0] for r in got["runs"]] == ["fsa", "concat"]
+    for r in got["runs"]:
+        assert r["steps"] == 21 and r["update"] == 0 and 0 <= r["audio_share"] <= 1
+        assert set(r["audio_share_by_action"]) == {"STOP", "FORWARD", "LEFT", "RIGHT"}
+    text = md.read_text()
+    assert "| fsa+" in text and "| concat+" in text
+    assert text.count(" - concat+") == 1  # the one pair that differs only in its fusion
+    with pytest.raises(SystemExit):
+        script.main(["--runs", str(tmp_path / "missing")])

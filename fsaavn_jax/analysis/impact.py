@@ -51,7 +51,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fsaavn_jax.models.policy import ActorCritic
+from fsaavn_jax.models.policy import ACTIONS, ActorCritic
 
 VISUAL_KEYS = ("depth", "rgb")
 AUDIO_KEY = "spectrogram"
@@ -216,21 +216,92 @@ def normalise(visual_raw: jax.Array, audio_raw: jax.Array) -> tuple[jax.Array, j
 
 
 def impact_scores(policy: ActorCritic, params: Any, traj: Rollout, key: jax.Array,
-                  num_noise: int = 1) -> ImpactScores:
+                  num_noise: int = 1, batch_steps: int | None = None) -> ImpactScores:
     """Visual and audio impact scores of every step of a rollout (module docstring), f32[T,E] each.
 
     Every step t is re-evaluated from the rollout's intact carry ``traj.hidden[t]`` with only its
     own input corrupted; ``jax.vmap`` over the T steps, each call one batch of the E episodes'
-    intact input and their ``num_noise`` visual and audio corruptions. ``key`` seeds the noise: the
-    same key gives the same scores. Jit with ``static_argnames=("policy", "num_noise")``.
+    intact input and their ``num_noise`` visual and audio corruptions. ``batch_steps`` bounds the
+    memory: that many steps are vmapped at a time (``lax.map``), the same scores up to float
+    rounding (a trained run's 8 x 500 steps in one batch is 36,000 policy inputs at once). ``key``
+    seeds the noise: the same key gives the same scores. Jit with ``static_argnames=("policy",
+    "num_noise", "batch_steps")``.
     """
     num_steps = traj.first.shape[0]
     keys = jax.random.split(key, num_steps)
-    d_v, d_a = jax.vmap(
-        lambda h, o, f, k: step_impact(policy, params, h, o, f, k, num_noise)
-    )(traj.hidden, traj.obs, traj.first, keys)
+
+    def one(args):
+        h, o, f, k = args
+        return step_impact(policy, params, h, o, f, k, num_noise)
+
+    xs = (traj.hidden, traj.obs, traj.first, keys)
+    if batch_steps is None or batch_steps >= num_steps:
+        d_v, d_a = jax.vmap(one)(xs)
+    else:
+        d_v, d_a = jax.lax.map(one, xs, batch_size=batch_steps)
     visual, audio = normalise(d_v, d_a)
     return ImpactScores(visual=visual, audio=audio, visual_raw=d_v, audio_raw=d_a)
+
+
+def summarize(traj: Rollout, scores: ImpactScores) -> dict:
+    """What a rollout's impact scores say, as plain floats (``experiments/impact_table.py``'s columns).
+
+    Over the steps where either corruption changed the policy (D_V + D_A > 0):
+
+    * ``audio_share``: the mean audio share; ``audio_dominant``: the fraction of steps whose audio
+      share is above 1/2;
+    * ``within_episode_sd``: the standard deviation of the audio share over the steps of one complete
+      episode, averaged over the complete episodes of at least 2 steps: how much the weighting moves
+      *during* an episode, which is what section 5.4 claims of FSA ("dynamically re-weight");
+      ``between_episode_sd``: the standard deviation of those episodes' mean shares;
+    * ``audio_raw_median``, ``visual_raw_median``: the median raw D_A, D_V (nats);
+    * ``audio_share_by_action``: the mean audio share of the steps that took each action.
+
+    Plus ``steps`` (all of them), ``scored_steps`` and ``episodes`` (complete ones).
+    """
+    visual_raw, audio_raw = np.asarray(scores.visual_raw), np.asarray(scores.audio_raw)
+    audio, action = np.asarray(scores.audio), np.asarray(traj.action)
+    scored = (visual_raw + audio_raw) > 0
+    eps = episodes(traj.first, traj.done)
+    per_episode = [audio[a:b, e][scored[a:b, e]] for e, a, b in eps]
+    per_episode = [x for x in per_episode if x.size >= 2]
+
+    def mean(x):
+        return float(np.mean(x)) if np.size(x) else float("nan")
+
+    return {
+        "steps": int(audio.size), "scored_steps": int(scored.sum()), "episodes": len(eps),
+        "audio_share": mean(audio[scored]), "audio_dominant": mean(audio[scored] > 0.5),
+        "within_episode_sd": mean([x.std() for x in per_episode]),
+        "between_episode_sd": float(np.std([x.mean() for x in per_episode])) if per_episode else float("nan"),
+        "audio_raw_median": float(np.median(audio_raw[scored])) if scored.any() else float("nan"),
+        "visual_raw_median": float(np.median(visual_raw[scored])) if scored.any() else float("nan"),
+        "audio_share_by_action": {name: mean(audio[scored & (action == a)]) for a, name in enumerate(ACTIONS)},
+    }
+
+
+def analysis_config(config, split: str | None):
+    """The TrainConfig to analyse a run under on scene split ``split`` (None: the run's own).
+
+    Audio tables exist for the training scenes only (docs/audio.md, "Precomputed tables"), so a run
+    trained on them is analysed on other splits with the render, which serves the same spectrograms
+    up to the tables' quantisation; every other field is the run's.
+    """
+    if split is None or config.audio != "table":
+        return config
+    return dataclasses.replace(config, audio="render")
+
+
+def analysis_env(run, split: str | None = None):
+    """(env, env_params) to analyse a ``runs.LoadedRun`` on: its own training env (``split`` None),
+    or its config's env on another scene split ("val", "test": scenes the run never trained on),
+    with the run's sound split and the sounds of that subset (``runs.build_env``)."""
+    if split is None:
+        return run.env, run.env_params
+    from fsaavn_jax.runs import build_env
+
+    env, env_params, _ = build_env(analysis_config(run.config, split), split)
+    return env, env_params
 
 
 # --------------------------------------------------------------------------- the notebooks' run
