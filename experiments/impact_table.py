@@ -62,7 +62,10 @@ def measure(run_dir: str, args) -> dict:
     from fsaavn_jax.runs import load_run
 
     t0 = time.time()
-    run = load_run(run_dir, audio="placeholder")  # only the policy and parameters; the env is built below
+    try:  # only the policy and parameters; the env is built below
+        run = load_run(run_dir, audio="placeholder")
+    except (FileNotFoundError, ValueError) as e:  # not a run, a sweep's root, no or a damaged checkpoint
+        sys.exit(f"--runs {run_dir}: {e}")
     if not isinstance(run.policy, ActorCritic):
         sys.exit(f"{run_dir} trains a waypoint agent ({run.config.agent}); impact scores read an actor-critic's "
                  "action probabilities")

@@ -266,3 +266,5 @@ def test_impact_table_script_on_two_runs(tmp_path, experiment, untrained_run):
     assert text.count(" - concat+") == 1  # the one pair that differs only in its fusion
     with pytest.raises(SystemExit):
         script.main(["--runs", str(tmp_path / "missing")])
+    with pytest.raises(SystemExit, match="is not a run directory"):  # a folder, but no run in it
+        script.main(["--runs", str(tmp_path)])

@@ -223,7 +223,8 @@ def impact_scores(policy: ActorCritic, params: Any, traj: Rollout, key: jax.Arra
     own input corrupted; ``jax.vmap`` over the T steps, each call one batch of the E episodes'
     intact input and their ``num_noise`` visual and audio corruptions. ``batch_steps`` bounds the
     memory: that many steps are vmapped at a time (``lax.map``), the same scores up to float
-    rounding (a trained run's 8 x 500 steps in one batch is 36,000 policy inputs at once). ``key``
+    rounding with threefry keys (rbg keys draw other bits under another batch shape); a trained
+    run's 8 x 500 steps in one batch would be 36,000 policy inputs at once. ``key``
     seeds the noise: the same key gives the same scores. Jit with ``static_argnames=("policy",
     "num_noise", "batch_steps")``.
     """
@@ -284,8 +285,9 @@ def analysis_config(config, split: str | None):
     """The TrainConfig to analyse a run under on scene split ``split`` (None: the run's own).
 
     Audio tables exist for the training scenes only (docs/audio.md, "Precomputed tables"), so a run
-    trained on them is analysed on other splits with the render, which serves the same spectrograms
-    up to the tables' quantisation; every other field is the run's.
+    trained on them is analysed with the render whenever a split is named (on "train" too: its
+    7.2 GB of tables are then not loaded), which serves the same spectrograms up to the tables'
+    quantisation; every other field is the run's.
     """
     if split is None or config.audio != "table":
         return config
