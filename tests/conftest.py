@@ -1,5 +1,7 @@
 """Test-wide settings."""
 
+import dataclasses
+import json
 import os
 
 # The tests check values, shapes and equivalences of small programs, and most of their time is XLA
@@ -47,8 +49,6 @@ def _scene_and_compile_caches_in_tmp(tmp_path_factory):
 def untrained_run():
     """``untrained_run(config)``: a run directory of the resolved TrainConfig ``config`` (under
     ``config.out``) holding its config.json and the checkpoint of update 0, without training."""
-    import dataclasses
-    import json
 
     def make(config) -> str:
         from fsaavn_jax.checkpoint import Checkpointer
