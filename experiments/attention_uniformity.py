@@ -5,9 +5,9 @@ A trained run (its own fusion, which must be an attention fusion: fsa, fsa2, fsa
     python experiments/attention_uniformity.py --run RUN_DIR [--update U] [--seed-index I]
         [--scene-split train|val|test] [--num-envs 4] [--num-steps 64] [--greedy] [--json OUT]
 
-restores the checkpoint (``runs.load_run``; newest unless ``--update``), plays ``--num-envs``
-environments for ``--num-steps`` steps with the policy (``analysis.impact.rollout``, sampled
-actions unless ``--greedy``) in the run's own environment on ``--scene-split`` (default the
+restores the checkpoint (``analysis.impact.analysis_run``; newest unless ``--update``), plays
+``--num-envs`` environments for ``--num-steps`` steps with the policy (``analysis.impact.rollout``,
+sampled actions unless ``--greedy``) in the run's own environment on ``--scene-split`` (default the
 training scenes; the sounds follow the run's sound split, and the audio is the per-step render
 whatever the run trained on, as in ``fsaavn_jax.evaluate``), runs
 the encoders on every observation and measures the fusion's attention on those features
@@ -45,7 +45,7 @@ import jax
 import jax.numpy as jnp
 
 from fsaavn_jax.analysis.attention import policy_uniformity, summary, token_count
-from fsaavn_jax.analysis.impact import analysis_env, rollout
+from fsaavn_jax.analysis.impact import analysis_env, analysis_run, rollout
 from fsaavn_jax.envs.avnav import MODALITIES
 from fsaavn_jax.models.fusion import ATTENTION_FUSIONS
 from fsaavn_jax.models.policy import ActorCritic, init_policy
@@ -151,7 +151,7 @@ def main(argv=None):
     if args.run is not None:
         # Restored without its training audio and played on the exact render, as fsaavn_jax.evaluate
         # does: a run trained on the 7.2 GB audio tables then loads (or builds) no table.
-        run = runs.load_run(args.run, args.update, audio="placeholder")
+        run = analysis_run(args.run, args.scene_split, args.update)
         policy, params = run.policy, run.params(args.seed_index)
         fusion = policy.config.fusion
         if fusion not in ATTENTION_FUSIONS:

@@ -3,7 +3,7 @@
     python experiments/impact_table.py --runs RUN_DIR [RUN_DIR ...] [--scene-split test]
         [--num-envs 8] [--num-steps 200] [--num-noise 4] [--seed 0] [--greedy] [--json OUT] [--md OUT]
 
-For each run: restore its newest checkpoint (``runs.load_run``), play ``--num-envs`` environments
+For each run: restore its newest checkpoint (``analysis.impact.analysis_run``), play ``--num-envs`` environments
 for ``--num-steps`` steps with the policy on ``--scene-split`` (default: the test scenes, never
 trained on; the sounds follow the run's sound split, and a run trained on the audio tables is played
 on the render, as ``fsaavn_jax.evaluate`` does), score every step (``analysis.impact``: each
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -59,11 +60,9 @@ def parse_args(argv=None):
 
 
 def measure(run_dir: str, args) -> dict:
-    from fsaavn_jax.runs import load_run
-
     t0 = time.time()
-    try:  # only the policy and parameters; the env is built below
-        run = load_run(run_dir, audio="placeholder")
+    try:
+        run = impact.analysis_run(run_dir, args.scene_split)
     except (FileNotFoundError, ValueError) as e:  # not a run, a sweep's root, no or a damaged checkpoint
         sys.exit(f"--runs {run_dir}: {e}")
     if not isinstance(run.policy, ActorCritic):
@@ -117,7 +116,7 @@ def seeds_table(rows: list[dict]) -> str:
             cells = []
             for f in FIGURES:
                 d, lo, hi = welch_interval([r[f] for r in groups[a]], [r[f] for r in groups[b]])
-                cells.append(f"{d:+.3f}" + ("" if lo != lo else f" [{lo:+.3f}, {hi:+.3f}]"))
+                cells.append(f"{d:+.3f}" + ("" if math.isnan(lo) else f" [{lo:+.3f}, {hi:+.3f}]"))
             lines.append(f"| {a} - {b} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

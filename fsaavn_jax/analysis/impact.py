@@ -294,6 +294,17 @@ def analysis_config(config, split: str | None):
     return dataclasses.replace(config, audio="render")
 
 
+def analysis_run(run_dir: str, split: str | None = None, update: int | None = None):
+    """``runs.load_run(run_dir, update)`` for an analysis on scene split ``split`` (None: the run's own
+    training env). On a named split the run is restored without its own audio (``audio=
+    "placeholder"``): :func:`analysis_env` builds that split's env, so the run's training audio
+    (7.2 GB of tables for the cpu protocol's table rows) is neither read nor built. Raises what
+    ``load_run`` raises."""
+    from fsaavn_jax.runs import load_run
+
+    return load_run(run_dir, update, audio=None if split is None else "placeholder")
+
+
 def analysis_env(run, split: str | None = None):
     """(env, env_params) to analyse a ``runs.LoadedRun`` on: its own training env (``split`` None),
     or its config's env on another scene split ("val", "test": scenes the run never trained on),
