@@ -255,6 +255,26 @@ def test_conv_to_phase_and_from_phase_match_lax_values_and_grads(k, s, k2, s2, h
     assert rel_err(gxb, _fold(rgin, s2, hb, wb)) < 1e-5 and rel_err(gw2, rgw2) < 1e-5
 
 
+@pytest.mark.parametrize("hw", [(31, 31), (15, 16)])  # the visual and the Replica audio conv0 outputs
+def test_winograd_conv1_of_the_benchmark_matches_lax(hw, experiment):
+    """experiments/bench_winograd.py's F(2x2, 2x2) form of the 4x4/2 conv on a folded input (an even
+    and an odd output side) gives lax's conv of the unfolded input, and its gradients."""
+    wino = experiment("bench_winograd").winograd_conv_from_phase
+    cin, n, f = 3, 2, 4
+    y = normal((cin, n) + hw, seed=5)
+    w = normal((4, 4, cin, f), seed=6) / 8.0
+    ho, wo = conv_output_dim(hw[0], 4, 2), conv_output_dim(hw[1], 4, 2)
+    hb, wb = next_blocks(hw[0], hw[1], 4, 2)
+    yb = jnp.asarray(_fold(y, 2, hb, wb))
+    ct = normal((f, n, ho, wo), seed=7)
+    z, (gyb, gw) = jax.value_and_grad(lambda yb, w: jnp.vdot(wino(yb, w, 2, (ho, wo)), ct), (0, 1))(yb, w)
+    ref_in = y[:, :, : 2 * hb, : 2 * wb]
+    rz, (rgy, rgw) = jax.value_and_grad(lambda y, w: jnp.vdot(_ref_conv_cnhw(y, w, 2), ct), (0, 1))(ref_in, w)
+    assert wino(yb, w, 2, (ho, wo)).shape == (f, n, ho, wo)
+    assert rel_err(wino(yb, w, 2, (ho, wo)), _ref_conv_cnhw(ref_in, w, 2)) < 1e-5 and rel_err(z, rz) < 1e-5
+    assert rel_err(gyb, _fold(rgy, 2, hb, wb)) < 1e-5 and rel_err(gw, rgw) < 1e-5
+
+
 @pytest.mark.parametrize("maker, shape", [(make_visual_cnn, (2, 128, 128, 1)), (make_audio_cnn, (2, 65, 69, 2))])
 def test_cnn_phase_chain_equals_native_and_unchained(maker, shape):
     chained = maker(shape[1], shape[2], impl="im2col")
