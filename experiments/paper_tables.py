@@ -152,7 +152,7 @@ class Pace:
     this process trained mostly (at least half) in this sitting; until one has, the pace of the
     class's seeds stored from this CPU (``from_results``); for a class with neither, ``factor``,
     the pace over every class (1 with nothing measured). The rates were measured on other sittings'
-    machines, and a machine of the same size can be twice as slow (docs/results.md, session 16:
+    machines, and a machine of the same size can be twice as slow (docs/results-log.md, session 16:
     rendered seeds at 65 env-steps/s per core against 116-141), so ``--hours`` plans at this factor
     and does not start a seed the sitting cannot finish, the first one included."""
 

@@ -1,6 +1,6 @@
 """What CPU a measurement ran on, in one line, for result files and benchmark output.
 
-Machines of the same nominal size run this project at rates up to 2x apart (docs/results.md:
+Machines of the same nominal size run this project at rates up to 2x apart (docs/results-log.md:
 2-core VMs with a Zen 4 EPYC, a Xeon with AMX, and a first-generation EPYC with AVX2 only), and
 their ``model name`` alone can be the same ("AMD EPYC"), so the family/model numbers and the
 widest vector extension are recorded with every rate.

@@ -295,11 +295,11 @@ _CPU = Protocol(
     splits={"table1": ("telephone", "unheard"), "table2": ("telephone",), "table3": ("telephone",),
             "controls": ("telephone", "unheard")},
     expected_steps_per_s=175.0,  # the probe's first minutes, machine to itself: 177-187 (docs/results.md, "The probe")
-    # Whole training runs on float16 tables, session 8 (docs/results.md): the Concat seed on a mostly idle
+    # Whole training runs on float16 tables, session 8 (docs/results-log.md): the Concat seed on a mostly idle
     # machine 268 env-steps/s (1.53x the 175 above), the FSA seeds on a shared one 200-217. A single paired
     # update measured 2.01x (docs/benchmarks.md, session 6), which made --hours start seeds too late.
     table_speedup=1.5,
-    # One process per core, the other core training too (results.md, sessions 12-14, AMD EPYC): FSA seeds on
+    # One process per core, the other core training too (docs/results-log.md, sessions 12-14, AMD EPYC): FSA seeds on
     # float16 tables trained 480k steps in 1,992-2,948 s (163-241/s; 200 the typical low end), rendered (the
     # unheard column) at 84-96/s beside benchmarks (session 14) and at 116-141/s (medians of four seeds,
     # session 15) with only the two seeds and short tests running: 110 plans a sitting that runs nothing
@@ -313,8 +313,8 @@ _CPU = Protocol(
     # update 337 s, rendered rollout 103 s per 2,400 decisions (5.5/s); on tables the rollout is estimated
     # at 27 s (AV-WaN's 7.8 s plus the upsampling's forward for 2,400 spectrograms), so 6.6/s.
     waypoint_decisions_per_s={"avwan": {"table": 90.0, "render": 19.0}, "cmhm": {"table": 6.6, "render": 5.5}},
-    expected_eval_steps_per_s=250.0,  # first row's evaluation, 16 slots, rendered audio: 262-307 (docs/results.md)
-    # Table 3's encoders on the first-generation EPYC, one core, the other training (docs/results.md, session 22).
+    expected_eval_steps_per_s=250.0,  # first row's evaluation, 16 slots, rendered audio: 262-307 (docs/results-log.md)
+    # Table 3's encoders on the first-generation EPYC, one core, the other training (docs/results-log.md, session 22).
     # The ViT resizes every view to 224 px (197 tokens): its PPO minibatch of 600 samples asked XLA for 43.9 GB
     # of temporaries, 3.8 GB over chunks of 50; per sample its forward + backward ran 73x slower than the CNN's
     # (bench_models.py, B = 16: 0.7 against 51.3 samples/s), so a seed is about 300 h of one core: a GPU's row.
