@@ -8,7 +8,10 @@ protocol's row names: the step agents by fusion, the waypoint agents by agent.
 
 from __future__ import annotations
 
-from fsaavn_jax.protocol import Row
+from scipy import stats
+
+from fsaavn_jax.protocol import Protocol, Row
+from fsaavn_jax.results import column_label, fmt_cell, mean_ci, row_values, seed_count
 
 COLUMNS = (("replica", "telephone"), ("replica", "heard"), ("replica", "unheard"),
            ("mp3d", "telephone"), ("mp3d", "heard"), ("mp3d", "unheard"))
@@ -50,3 +53,46 @@ def reported_for(row: Row, metric: str) -> float | None:
     if row.random or row.encoder != "cnn" or row.modality != "depth" or row.hearing != "binaural":
         return None
     return reported(row.agent if row.waypoint else row.fusion, row.env, row.split, metric)
+
+
+def _short(row: Row) -> str:
+    """A row's method as the order lines name it: "FSA", "Concat", "AV-WaN"."""
+    name = row.label.split(",")[0]
+    return name[name.index("(") + 1: name.rindex(")")] if "(" in name else name
+
+
+def beside_md(protocol: Protocol, results_dir: str) -> str:
+    """The protocol's Table 1 rows that the paper reports, its values beside this protocol's (seed mean ± 95 % CI),
+    one markdown table per (family, sound split) column, then each metric's order of the rows in both (best
+    first; only rows with stored seeds). "" where the protocol has no such row. Absolute values are not
+    comparable across protocols (the paper trains 30M env steps at 128 px); the order is what a reduced
+    protocol can compare."""
+    rows = [r for r in protocol.rows("table1") if reported_for(r, "SRT") is not None]
+    if not rows:
+        return ""
+    lines = [f"**Table 1 beside the paper's** ({protocol.name} protocol against the paper's Table 1, depth and "
+             "sound; here: mean ± 95 % CI over seeds, test scenes). The protocols differ in budget and view size, so "
+             "compare the order of the rows, not their values; the order is of seed means, untested (the claims "
+             "below say which differences are beyond noise).", ""]
+    for env, split in dict.fromkeys((r.env, r.split) for r in rows):
+        col = [r for r in rows if (r.env, r.split) == (env, split)]
+        values = {r: row_values(results_dir, r) for r in col}
+        lines += [f"*{column_label(env, split)}*", "",
+                  "| row | " + " | ".join(f"{m} paper | {m} here" for m in METRICS) + " | seeds |",
+                  "|---|" + "---:|" * (2 * len(METRICS) + 1)]
+        for r in col:
+            cells = [f"{reported_for(r, m):.3f} | {fmt_cell(values[r].get(m, []))}" for m in METRICS]
+            lines.append(f"| {r.label.split(',')[0]} | " + " | ".join(cells) + f" | {seed_count(values[r])} |")
+        lines.append("")
+        seeded = [r for r in col if seed_count(values[r])]
+        for m in METRICS:
+            if len(seeded) < 2:
+                break
+            paper = [reported_for(r, m) for r in seeded]
+            here = [mean_ci(values[r][m])[0] for r in seeded]
+            order = lambda v: " > ".join(_short(r) for _, r in sorted(zip(v, seeded), key=lambda p: -p[0]))  # noqa: E731
+            tau = stats.kendalltau(paper, here).statistic
+            lines.append(f"- {m}, best first: paper {order(paper)}; here {order(here)} (Kendall's tau {tau:+.2f} "
+                         f"over {len(seeded)} rows)")
+        lines.append("")
+    return "\n".join(lines).rstrip("\n")
