@@ -147,7 +147,7 @@ def has_metrics(protocol: Protocol, table: str, results_dir: str, metrics: Seque
 def write_tables(protocol: Protocol, tables: Sequence[str], results_dir: str, sections: Sequence[str] = ()) -> str:
     """Write ``results_dir/tables.md`` with every table (SPLT, SSPLT, SRT; then every metric of the
     controls, CMHM's DSPL and DSNA included; and DSPL and DSNA of each other table that has them),
-    then ``sections`` (markdown: ``paper_table1.beside_md``, Table 1 beside the paper's;
+    then ``sections`` (markdown: ``paper_reported.beside_md``, Tables 1-3 beside the paper's;
     ``claims.claims_md``, the paper's claims judged on these results,
     and ``seed_power.seeds_md``, the seeds they would need); returns its text."""
     parts = [f"# Results: the {protocol.name} protocol", "",

@@ -17,8 +17,8 @@ magnitude, not as a budget to the seed.
 ``seeds_md`` puts the paper's claims (Tables 1-3, ``claims.CLAIMS`` with the literal Eq. 1) beside
 this: for each claimed row and rival with at least 2 seeds each, the pooled deviation, the
 smallest difference the protocol's seeds find 4 times in 5, the seeds per row the observed
-difference would need, and for Table 1 the same for the difference the paper reports (its Table 1,
-``paper_table1``).
+difference would need, and the same for the difference the paper reports between the two rows
+(its Tables 1-3, ``paper_reported``).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from typing import Sequence
 import numpy as np
 from scipy import optimize, stats
 
-from fsaavn_jax import paper_table1
+from fsaavn_jax import paper_reported
 from fsaavn_jax.claims import CLAIMS, Claim, judge
 from fsaavn_jax.protocol import Protocol, Row
 from fsaavn_jax.results import LEVEL, column_label
@@ -131,8 +131,8 @@ def plans(protocol: Protocol, tables: Sequence[str], results_dir: str) -> list[P
                 sd = pooled_sd(d.mine, d.theirs)
                 if math.isnan(sd):
                     continue
-                a = paper_table1.reported_for(j.claimed, j.metric)
-                b = paper_table1.reported_for(d.rival, j.metric)
+                a = paper_reported.reported_for(j.claimed, j.metric)
+                b = paper_reported.reported_for(d.rival, j.metric)
                 paper = None if a is None or b is None else round(a - b, 6)
                 out.append(Plan(claim, j.claimed, d.rival, j.metric, d.n_claimed, d.n_rival, d.diff, sd,
                                 detectable(sd, protocol.seeds), seeds_needed(d.diff, sd),
@@ -152,7 +152,7 @@ def seeds_md(protocol: Protocol, tables: Sequence[str], results_dir: str) -> str
     lines = [f"**Seeds to resolve the claims** ({protocol.name} protocol): for the claimed row and each rival, the "
              f"pooled seed deviation of the two; the smallest difference {protocol.seeds} seeds per row find with "
              f"power {TARGET_POWER:.0%} (two-sided t-test, 95 %); the seeds per row that power needs for the "
-             "observed difference and for the paper's (its Table 1). Deviations from 2-3 seeds are uncertain by "
+             "observed difference and for the paper's (its Tables 1-3). Deviations from 2-3 seeds are uncertain by "
              "about 2x: read the seed counts as orders of magnitude (fsaavn_jax/seed_power.py).", "",
              "| claim | column | metric | claimed vs rival | seeds | difference | pooled sd "
              f"| found at {protocol.seeds} seeds | seeds for it | paper's difference | seeds for the paper's |",

@@ -8,10 +8,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fsaavn_jax import paper_table1
 from fsaavn_jax import protocol as protocols
 from fsaavn_jax.metrics import METRIC_NAMES
-from fsaavn_jax.protocol import Row
 from fsaavn_jax.seed_power import detectable, pooled_sd, power, seeds_md, seeds_needed
 
 
@@ -55,19 +53,6 @@ def test_pooled_sd_by_hand():
     by_hand = math.sqrt((2 * np.var(a, ddof=1) + 3 * np.var(b, ddof=1)) / 5)
     assert pooled_sd(a, b) == pytest.approx(by_hand)
     assert math.isnan(pooled_sd([0.5], [0.1, 0.2]))
-
-
-def test_paper_values_are_whole_and_soft_spl_is_never_below_spl():
-    assert len(paper_table1.TABLE1) == 6 * 6 * 3
-    for (name, env, split, _), v in paper_table1.TABLE1.items():
-        assert 0.0 <= v <= 1.0
-        assert paper_table1.reported(name, env, split, "SPLT") <= paper_table1.reported(name, env, split, "SSPLT")
-    assert paper_table1.reported("fsa", "replica", "unheard", "SRT") == 0.358
-    assert paper_table1.reported_for(Row("replica", "telephone", fusion="concat", audio="table"), "SPLT") == 0.531
-    assert paper_table1.reported_for(Row("replica", "heard", agent="avwan"), "SRT") == 0.533
-    assert paper_table1.reported_for(Row("mp3d", "heard", agent="avwan"), "SRT") == 0.093
-    assert paper_table1.reported_for(Row("replica", "telephone", modality="rgb"), "SRT") is None
-    assert paper_table1.reported_for(Row("replica", "telephone", fusion="fsa2"), "SRT") is None
 
 
 def _store(results_dir, row, values):
