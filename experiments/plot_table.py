@@ -7,7 +7,8 @@ Reads the stored per-seed evaluations (``fsaavn_jax.results.row_values``, the sa
 ``tables.md``) of every row of ``--table`` in the ``--env``/``--split`` column that has at least one
 seed, and draws one panel per metric: a bar per row at the seed mean, the Student-t 95 % interval
 as an error bar (from 2 seeds on), and each seed as a dot, so a reader sees the spread the
-interval summarises.
+interval summarises; where the paper reports the row's setting (``paper_reported.reported_for``,
+its Tables 1-3), its value as an open red diamond (``--no-paper`` leaves them out).
 """
 
 from __future__ import annotations
@@ -18,7 +19,11 @@ import os
 import sys
 
 from fsaavn_jax import protocol as protocols
+from fsaavn_jax.paper_reported import reported_for
 from fsaavn_jax.results import column_label, mean_ci, row_values, seed_count
+
+
+PAPER_RED = "#d62728"  # matplotlib's C3
 
 
 def main(argv=None) -> int:
@@ -31,6 +36,7 @@ def main(argv=None) -> int:
     ap.add_argument("--metrics", nargs="+", default=["SPLT", "SSPLT", "SRT"], help="one panel each")
     ap.add_argument("--results", default=None, help="results directory (default: docs/results/<protocol>)")
     ap.add_argument("--out", required=True, help="PNG to write")
+    ap.add_argument("--no-paper", action="store_true", help="leave out the paper's own values (red diamonds)")
     args = ap.parse_args(argv)
     proto = protocols.get(args.protocol)
     results = args.results or os.path.join("docs", "results", proto.name)
@@ -50,25 +56,32 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    labels = [r.label.replace(", trained on audio tables", "").replace(", depth", "") for r, _ in stored]
+    labels = [r.label.replace(", trained on audio tables", "") for r, _ in stored]
+    if args.table != "table2":  # every row there is depth; Table 2 compares the inputs
+        labels = [label.replace(", depth", "") for label in labels]
     fig, axes = plt.subplots(1, len(args.metrics), figsize=(3.2 * len(args.metrics) + 1.5, 0.45 * len(stored) + 1.4),
                              sharey=True, squeeze=False)
     for ax, m in zip(axes[0], args.metrics):
-        for i, (_, v) in enumerate(stored):
+        for i, (r, v) in enumerate(stored):
             mean, h = mean_ci(v[m])
             ax.barh(i, mean, color="C0" if i else "C1", alpha=0.6)
             if not math.isnan(h):
                 ax.errorbar(mean, i, xerr=h, color="k", capsize=3, lw=1)
             ax.plot(v[m], [i] * len(v[m]), "o", color="k", ms=3)
+            paper = None if args.no_paper else reported_for(r, m)
+            if paper is not None:
+                ax.plot(paper, i, "D", color=PAPER_RED, mfc="none", ms=6, mew=1.5)
         ax.set_title(m)
         ax.set_xlim(left=0)
         ax.grid(axis="x", alpha=0.3)
     axes[0][0].set_yticks(range(len(stored)), labels)
     axes[0][0].invert_yaxis()
     n = sorted({seed_count(v) for _, v in stored})
+    drawn = not args.no_paper and any(reported_for(r, m) is not None for r, _ in stored for m in args.metrics)
     fig.suptitle(f"{protocols.TABLE_TITLES[args.table]}, {column_label(args.env, args.split)} "
                  f"({proto.name} protocol, test scenes; bars: seed mean, whiskers: 95 % CI, dots: seeds; "
-                 f"n = {'/'.join(map(str, n))})", fontsize=9)
+                 f"n = {'/'.join(map(str, n))}" + ("; red diamonds: the paper's value" if drawn else "") + ")",
+                 fontsize=9)
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     fig.savefig(args.out, dpi=120)

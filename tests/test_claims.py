@@ -136,5 +136,11 @@ def test_plot_table_draws_the_stored_rows_and_refuses_an_empty_column(tmp_path, 
     # the claimed row's bars are drawn in matplotlib's C1 orange (alpha 0.6 over white)
     orange = np.array([255, 178, 110])
     assert np.any(np.all(np.abs(img - orange) < 12, axis=-1))
+    # the paper's values of FSA and Concat (Table 1) as red diamonds, none with --no-paper
+    red = np.array([214, 39, 40])
+    assert np.sum(np.all(np.abs(img - red) < 30, axis=-1)) > 50
+    assert plot_table.main(argv + ["--no-paper"]) == 0
+    img = np.asarray(Image.open(out).convert("RGB")).astype(int)
+    assert not np.any(np.all(np.abs(img - red) < 30, axis=-1))
     with pytest.raises(SystemExit, match="no row of table1"):
         plot_table.main(argv[:-4] + ["--split", "unheard", "--results", str(tmp_path), "--out", str(out)])
