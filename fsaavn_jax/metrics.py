@@ -148,6 +148,7 @@ __all__ = [
     "CMHM_METRIC_NAMES",
     "CMHM_EPISODE_KEYS",
     "DYNAMIC_KEYS",
+    "HIGHER_IS_BETTER",
     "episode_metrics",
     "compute_metrics",
     "summarize_trials",
@@ -183,6 +184,10 @@ REQUIRED_KEYS: tuple[str, ...] = (
 # CMHM's dynamic metrics (module docstring), reported after the paper's, and their per-episode terms.
 CMHM_METRIC_NAMES: tuple[str, ...] = ("DSPL", "DSNA")
 CMHM_EPISODE_KEYS: tuple[str, ...] = ("dspl", "dsna")
+
+# Which way each metric is better: the tables bold the best value and draw the arrow by it.
+HIGHER_IS_BETTER: dict[str, bool] = {"SPLT": True, "SSPLT": True, "SRT": True, "R_mean": True, "NAT": False,
+                                     "SNAT": True, "DTGT": False, "NDTGT": False, "DSPL": True, "DSNA": True}
 
 # Optional measurements that DSPL and DSNA need: all of them or none (older eval files have none).
 DYNAMIC_KEYS: tuple[str, ...] = (

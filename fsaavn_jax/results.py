@@ -7,7 +7,8 @@ Layout of a protocol's results directory (``docs/results/<protocol>/`` for the c
     <row key>/config.json       the run's resolved TrainConfig
     <row key>/metrics.csv       the training curve (every seed)
     <row key>/eval-s<seed>.json each seed's evaluation on the test scenes (eval.json of fsaavn_jax.evaluate)
-    tables.md                   every table of the protocol
+    tables.md                   every table of the protocol, the claims judged, the seeds they need
+    tables.tex                  the tables' SPLT, SSPLT and SRT as LaTeX, laid out like the paper's
 
 A row is *complete* when every seed's eval file is there; ``experiments/paper_tables.py`` skips
 complete rows, so a protocol can be finished over several sittings.
@@ -35,7 +36,8 @@ from typing import Sequence
 import numpy as np
 from scipy import stats
 
-from fsaavn_jax.metrics import CMHM_METRIC_NAMES, METRIC_NAMES
+from fsaavn_jax.latex import escape, metric_header
+from fsaavn_jax.metrics import CMHM_METRIC_NAMES, HIGHER_IS_BETTER, METRIC_NAMES
 from fsaavn_jax.protocol import TABLE_TITLES, Protocol, Row
 
 LEVEL = 0.95
@@ -118,25 +120,67 @@ def column_label(env: str, split: str) -> str:
     return f"{_ENV_LABEL.get(env, env)} {_SPLIT_LABEL.get(split, split)}"
 
 
-def table_md(protocol: Protocol, table: str, results_dir: str, metrics: Sequence[str] = ("SPLT", "SSPLT", "SRT")) -> str:
-    """One table of ``protocol``: a line per row (fusion/modality/encoder), a column per
-    (family, sound split) x metric, each cell mean ± 95 % CI over the seeds; n = seeds found."""
+def _table_cells(protocol: Protocol, table: str, results_dir: str, metrics: Sequence[str]):
+    """(columns [(env, split)], lines [(label, {(env, split, metric): seed values}, seeds per column)]) of
+    ``table``: one line per row label, in table order."""
     rows = protocol.rows(table)
     cols = list(dict.fromkeys((r.env, r.split) for r in rows))
-    labels = list(dict.fromkeys(r.label for r in rows))
     by = {(r.label, r.env, r.split): r for r in rows}
-    head = ["row"] + [f"{column_label(e, s)} {m}" for e, s in cols for m in metrics] + ["n"]
-    lines = [f"**{TABLE_TITLES[table]}** ({protocol.name} protocol; mean ± 95 % CI over seeds, test scenes)", "",
-             "| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
-    for label in labels:
-        cells, ns = [], []
+    lines = []
+    for label in dict.fromkeys(r.label for r in rows):
+        cells, ns = {}, []
         for e, s in cols:
             r = by.get((label, e, s))
             vals = row_values(results_dir, r) if r is not None else {}
             ns.append(seed_count(vals))
-            cells += [fmt_cell(vals.get(m, []), _DECIMALS.get(m, 3)) for m in metrics]
-        lines.append(f"| {label} | " + " | ".join(cells) + f" | {'/'.join(map(str, ns))} |")
-    return "\n".join(lines)
+            cells.update({(e, s, m): vals.get(m, []) for m in metrics})
+        lines.append((label, cells, ns))
+    return cols, lines
+
+
+def table_md(protocol: Protocol, table: str, results_dir: str, metrics: Sequence[str] = ("SPLT", "SSPLT", "SRT")) -> str:
+    """One table of ``protocol``: a line per row (fusion/modality/encoder), a column per
+    (family, sound split) x metric, each cell mean ± 95 % CI over the seeds; n = seeds found."""
+    cols, lines = _table_cells(protocol, table, results_dir, metrics)
+    head = ["row"] + [f"{column_label(e, s)} {m}" for e, s in cols for m in metrics] + ["n"]
+    out = [f"**{TABLE_TITLES[table]}** ({protocol.name} protocol; mean ± 95 % CI over seeds, test scenes)", "",
+           "| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
+    for label, cells, ns in lines:
+        row = [fmt_cell(cells[(e, s, m)], _DECIMALS.get(m, 3)) for e, s in cols for m in metrics]
+        out.append(f"| {label} | " + " | ".join(row) + f" | {'/'.join(map(str, ns))} |")
+    return "\n".join(out)
+
+
+def table_tex(protocol: Protocol, table: str, results_dir: str, metrics: Sequence[str] = ("SPLT", "SSPLT", "SRT")) -> str:
+    """``table_md``'s table as a LaTeX ``table*`` laid out like the paper's (a column group per
+    family and sound split, ``mean $\\pm$ h`` cells, the best mean of each column in bold, ``--`` where
+    a row has no seeds), with the protocol, the seeds and the interval in its caption."""
+    cols, lines = _table_cells(protocol, table, results_dir, metrics)
+    k = len(metrics)
+    best = {}
+    for e, s in cols:
+        for m in metrics:
+            means = [(mean_ci(cells[(e, s, m)])[0], i) for i, (_, cells, _) in enumerate(lines) if cells[(e, s, m)]]
+            if len(means) > 1:  # ties: the first row
+                sign = 1.0 if HIGHER_IS_BETTER.get(m, True) else -1.0
+                best[(e, s, m)] = max(means, key=lambda t: (sign * t[0], -t[1]))[1]
+
+    def cell(i, cells, key):
+        text = fmt_cell(cells[key], _DECIMALS.get(key[2], 3)).replace("–", "--").replace(" ± ", " $\\pm$ ")
+        return f"\\textbf{{{text}}}" if best.get(key) == i else text
+
+    caption = (f"{TABLE_TITLES[table]}: the {protocol.name} protocol, test scenes; mean $\\pm$ half-width of the "
+               f"Student-t 95 % interval over {protocol.seeds} seeds"
+               + (", the random policy's over its trials" if any(r.random for r in protocol.rows(table)) else "")
+               + " (docs/results.md).")
+    body = [" & ".join([escape(label)] + [cell(i, cells, (e, s, m)) for e, s in cols for m in metrics]) + " \\\\"
+            for i, (label, cells, _) in enumerate(lines)]
+    return "\n".join([
+        "\\begin{table*}[ht!]", "\\centering", f"\\caption{{{escape(caption)}}}",
+        "\\resizebox{1.0\\linewidth}{!}{", "\\begin{tabular}{l|" + "|".join(["c" * k] * len(cols)) + "}", "\\hline",
+        " & " + " & ".join(f"\\multicolumn{{{k}}}{{c}}{{{escape(column_label(e, s))}}}" for e, s in cols) + " \\\\",
+        "Method & " + " & ".join(metric_header(m) for _ in cols for m in metrics) + " \\\\", "\\hline",
+        *body, "\\hline", "\\end{tabular}", "}", "\\end{table*}", ""])
 
 
 def has_metrics(protocol: Protocol, table: str, results_dir: str, metrics: Sequence[str]) -> bool:
@@ -149,7 +193,8 @@ def write_tables(protocol: Protocol, tables: Sequence[str], results_dir: str, se
     controls, CMHM's DSPL and DSNA included; and DSPL and DSNA of each other table that has them),
     then ``sections`` (markdown: ``paper_reported.beside_md``, Tables 1-3 beside the paper's;
     ``claims.claims_md``, the paper's claims judged on these results,
-    and ``seed_power.seeds_md``, the seeds they would need); returns its text."""
+    and ``seed_power.seeds_md``, the seeds they would need), and ``results_dir/tables.tex`` with each
+    table's SPLT, SSPLT and SRT (``table_tex``); returns the markdown."""
     parts = [f"# Results: the {protocol.name} protocol", "",
              "Generated by `python experiments/paper_tables.py --protocol " + protocol.name + "` from the eval-s*.json "
              "files beside this one (docs/results.md explains the protocol).", ""]
@@ -165,4 +210,6 @@ def write_tables(protocol: Protocol, tables: Sequence[str], results_dir: str, se
     os.makedirs(results_dir, exist_ok=True)
     with open(os.path.join(results_dir, "tables.md"), "w") as fh:
         fh.write(text)
+    with open(os.path.join(results_dir, "tables.tex"), "w") as fh:
+        fh.write("\n".join(table_tex(protocol, t, results_dir) for t in tables))
     return text

@@ -17,7 +17,7 @@ import pytest
 from fsaavn_jax import protocol as protocols
 from fsaavn_jax.metrics import METRIC_NAMES
 from fsaavn_jax.protocol import Row
-from fsaavn_jax.results import fmt_cell, is_complete, mean_ci, row_values, table_md
+from fsaavn_jax.results import fmt_cell, is_complete, mean_ci, row_values, table_md, table_tex
 from fsaavn_jax.runs import resolve
 from fsaavn_jax.train import parse_args
 
@@ -171,6 +171,16 @@ def test_table_cells_from_stored_evaluations(tmp_path):
     assert f"0.400 ± {h:.3f}" in fsa_line and fsa_line.endswith("| 3/0 |")
     blind_line = next(line for line in text.splitlines() if "blind" in line)
     assert blind_line.endswith("| 0/0 |") and "–" in blind_line  # not run yet
+    # the same cells in LaTeX: mean $\pm$ h, the best mean of a column in bold, -- where nothing is stored
+    tex = table_tex(p, "controls", str(tmp_path))
+    fsa_tex = next(line for line in tex.splitlines() if line.startswith("FSAAVN (FSA), depth &"))
+    # SPLT and SSPLT are 0 for both stored rows: the tie goes to the first; SRT 0.400 beats the random 0.020
+    assert fsa_tex == ("FSAAVN (FSA), depth & \\textbf{0.000 $\\pm$ 0.000} & \\textbf{0.000 $\\pm$ 0.000} & "
+                       f"\\textbf{{0.400 $\\pm$ {h:.3f}}} & -- & -- & -- \\\\")
+    assert "{l|ccc|ccc}" in tex and "\\multicolumn{3}{c}{Replica Multiple unheard}" in tex
+    assert "95 \\% interval" in tex and "the random policy's over its trials" in tex
+    rnd_tex = next(line for line in tex.splitlines() if line.startswith("uniform random policy &"))
+    assert "\\textbf" not in rnd_tex and "0.020 $\\pm$" in rnd_tex
     (d / "eval-s3.json").write_text("{not json")
     with pytest.raises(ValueError, match="eval-s3.json is not valid JSON"):
         row_values(str(tmp_path), row)

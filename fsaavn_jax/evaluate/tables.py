@@ -6,7 +6,8 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from fsaavn_jax.metrics import CMHM_METRIC_NAMES, METRIC_NAMES
+from fsaavn_jax.latex import escape, metric_header
+from fsaavn_jax.metrics import CMHM_METRIC_NAMES, HIGHER_IS_BETTER, METRIC_NAMES
 
 # Display names of the paper's tables.
 _FUSION_METHOD = {"fsa": "FSAAVN", "concat": "SoundSpaces", "emul": "SoundSpaces-EMul", "em": "SoundSpaces-EM",
@@ -16,9 +17,7 @@ _ENCODER_LABEL = {"vit-v": "ViT-V", "vit": "ViT", "capsule-v": "Capsule-V", "cap
 _VISION_LABEL = {"depth": "Depth", "rgb": "RGB", "rgbd": "RGBD", "blind": "Blind"}
 _AUDIO_LABEL = {"telephone": "Telephone", "heard": "Multiple heard", "unheard": "Multiple unheard"}
 _ENV_LABEL = {"replica": "Replica", "mp3d": "Matterport3D"}
-# Up or down is better, and the decimals the appendix tables print.
-HIGHER_IS_BETTER = {"SPLT": True, "SSPLT": True, "SRT": True, "R_mean": True, "NAT": False, "SNAT": True,
-                    "DTGT": False, "NDTGT": False, "DSPL": True, "DSNA": True}
+# The decimals the appendix tables print (which way is better: metrics.HIGHER_IS_BETTER).
 DECIMALS = {"SPLT": 3, "SSPLT": 3, "SRT": 3, "R_mean": 1, "NAT": 1, "SNAT": 3, "DTGT": 2, "NDTGT": 1, "DSPL": 3,
             "DSNA": 3}
 TABLE1_METRICS = ("SPLT", "SSPLT", "SRT")
@@ -82,10 +81,10 @@ def appendix_table_tex(rows: Sequence[dict], caption: str) -> str:
     measured; ``\\pm`` for ±)."""
     names = table_metrics(rows)
     best = _best(rows, names)
-    head = " & ".join(["Method", "Vision", "Audio"] + [_tex_metric(m) for m in names])
+    head = " & ".join(["Method", "Vision", "Audio"] + [metric_header(m) for m in names])
     body = []
     for r in rows:
-        cells = [_tex(r["model"]["method"]), _VISION_LABEL.get(r["model"]["modality"], r["model"]["modality"]),
+        cells = [escape(r["model"]["method"]), _VISION_LABEL.get(r["model"]["modality"], r["model"]["modality"]),
                  _AUDIO_LABEL.get(r["sound_split"], r["sound_split"])]
         for m in names:
             v = _cell(r, m, "--").replace("±", "$\\pm$")
@@ -94,20 +93,9 @@ def appendix_table_tex(rows: Sequence[dict], caption: str) -> str:
     extra = len(names) - len(METRIC_NAMES)
     spec = "lll|" + "c" * len(METRIC_NAMES) + ("|" + "c" * extra if extra else "")
     return "\n".join([
-        "\\begin{table*}[ht!]", "\\centering", f"\\caption{{{_tex(caption)}}}",
+        "\\begin{table*}[ht!]", "\\centering", f"\\caption{{{escape(caption)}}}",
         "\\resizebox{1.0\\linewidth}{!}{", f"\\begin{{tabular}}{{{spec}}}", "\\hline", head + " \\\\", "\\hline",
         *body, "\\hline", "\\end{tabular}", "}", "\\end{table*}", ""])
-
-
-def _tex_metric(m: str) -> str:
-    """``SPLT ($\\uparrow$)``, with R_mean as the appendix writes it."""
-    arrow = "\\uparrow" if HIGHER_IS_BETTER[m] else "\\downarrow"
-    name = "$R_{mean}$" if m == "R_mean" else m
-    return f"{name} (${arrow}$)"
-
-
-def _tex(s: str) -> str:
-    return s.replace("_", "\\_").replace("%", "\\%").replace("&", "\\&").replace("#", "\\#")
 
 
 def _best(rows: Sequence[dict], metrics: Sequence[str]) -> dict:
@@ -166,12 +154,12 @@ def compare_table(reports: Sequence[dict], metrics: Sequence[str] = TABLE1_METRI
         spec = "l|l|l|" + "|".join("c" * len(metrics) for _ in cols)
         groups = " & ".join(f"\\multicolumn{{{len(metrics)}}}{{c|}}{{{_ENV_LABEL.get(e, e)} {_AUDIO_LABEL.get(s, s)}}}"
                             for e, s in cols)
-        sub = " & ".join(_tex_metric(m) for _ in cols for m in metrics)
+        sub = " & ".join(metric_header(m) for _ in cols for m in metrics)
         lines = ["\\begin{table*}[t!]", "\\centering", f"\\caption{{{caption}}}", "\\resizebox{1\\linewidth}{!}{",
                  f"\\begin{{tabular}}{{{spec}}}", "\\hline", f"Model & Fusion & Vision & {groups} \\\\",
                  f" & & & {sub} \\\\", "\\hline"]
         for k in row_keys:
-            lines.append(" & ".join([_tex(x) for x in k] + [value(k, c, m) for c in cols for m in metrics]) + " \\\\")
+            lines.append(" & ".join([escape(x) for x in k] + [value(k, c, m) for c in cols for m in metrics]) + " \\\\")
         lines += ["\\hline", "\\end{tabular}", "}", "\\end{table*}"]
         return "\n".join(warnings + lines)
     head = ["Model", "Fusion", "Vision"] + [f"{_ENV_LABEL.get(e, e)} {_AUDIO_LABEL.get(s, s)} {m} ({_arrow(m)})"
