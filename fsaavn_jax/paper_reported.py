@@ -123,8 +123,9 @@ def beside_md(protocol: Protocol, results_dir: str, table: str) -> str:
     """The rows of the protocol's ``table`` ("table1" | "table2" | "table3") that the paper reports, its values
     beside this protocol's (seed mean ± 95 % CI), one markdown table per (family, sound split) column, then each
     metric's order of the rows in both (best first; only rows with stored seeds) and Kendall's tau between the two
-    orders. "" for the controls (they reproduce no table of the paper) and where the table has no such row. Absolute values are not comparable across protocols (the paper
-    trains 30M env steps at 128 px); the order is what a reduced protocol can compare."""
+    orders. "" for the controls (they reproduce no table of the paper) and where the table has no such row.
+    Absolute values are not comparable across protocols (the paper trains 30M env steps at 128 px); the order is
+    what a reduced protocol can compare."""
     if table not in PAPER_TABLES:
         return ""
     rows = [r for r in protocol.rows(table) if reported_for(r, "SRT") is not None]
