@@ -39,6 +39,7 @@ from scipy import stats
 from fsaavn_jax.latex import escape, metric_header
 from fsaavn_jax.metrics import CMHM_METRIC_NAMES, HIGHER_IS_BETTER, METRIC_NAMES
 from fsaavn_jax.protocol import TABLE_TITLES, Protocol, Row
+from fsaavn_jax.run_files import atomic_write_text
 
 LEVEL = 0.95
 # Every metric an eval file may have: the paper's, then CMHM's (absent from older files).
@@ -208,8 +209,8 @@ def write_tables(protocol: Protocol, tables: Sequence[str], results_dir: str, se
         parts += [section, ""]
     text = "\n".join(parts)
     os.makedirs(results_dir, exist_ok=True)
-    with open(os.path.join(results_dir, "tables.md"), "w") as fh:
-        fh.write(text)
-    with open(os.path.join(results_dir, "tables.tex"), "w") as fh:
-        fh.write("\n".join(table_tex(protocol, t, results_dir) for t in tables))
+    # atomically: a sitting can end while a finishing seed's process rewrites them
+    atomic_write_text(os.path.join(results_dir, "tables.md"), text)
+    atomic_write_text(os.path.join(results_dir, "tables.tex"), "\n".join(table_tex(protocol, t, results_dir)
+                                                                        for t in tables))
     return text
