@@ -86,3 +86,20 @@ def experiment():
         return loaded[name]
 
     return load
+
+
+@pytest.fixture(scope="session")
+def store_seeds():
+    """``store_seeds(results_dir, row, values, others=None)``: hand-made stored results, one
+    ``eval-s<seed>.json`` per value under ``results_dir/<row key>/``, each seed's SRT the value and
+    every other metric the value too, or ``others`` where given."""
+    from fsaavn_jax.metrics import METRIC_NAMES
+
+    def store(results_dir, row, values, others=None):
+        d = results_dir / row.key
+        d.mkdir(exist_ok=True)
+        for seed, v in enumerate(values):
+            metrics = {m: {"mean": v if others is None or m == "SRT" else others, "std": 0.0} for m in METRIC_NAMES}
+            (d / f"eval-s{seed}.json").write_text(json.dumps({"metrics": metrics, "trials": []}))
+
+    return store

@@ -1,6 +1,5 @@
 """The paper's claims judged on stored results: Welch's interval against scipy, verdicts on hand-made seeds."""
 
-import json
 import math
 
 import pytest
@@ -8,7 +7,6 @@ from scipy import stats
 
 from fsaavn_jax import protocol as protocols
 from fsaavn_jax.claims import CLAIMS, Difference, claims_md, judge, verdict, welch_interval
-from fsaavn_jax.metrics import METRIC_NAMES
 from fsaavn_jax.protocol import Row
 
 
@@ -44,15 +42,9 @@ def test_verdict_rules():
     assert verdict([], complete=True) == "within noise"  # nothing to beat is not a reproduction
 
 
-def _store(results_dir, row, srts):
-    d = results_dir / row.key
-    d.mkdir(exist_ok=True)
-    for seed, v in enumerate(srts):
-        metrics = {m: {"mean": v if m == "SRT" else 0.1, "std": 0.0} for m in METRIC_NAMES}
-        (d / f"eval-s{seed}.json").write_text(json.dumps({"metrics": metrics, "trials": []}))
 
 
-def test_fsa_claim_on_stored_seeds(tmp_path):
+def test_fsa_claim_on_stored_seeds(tmp_path, store_seeds):
     p = protocols.get("cpu")
     claim = next(c for c in CLAIMS if c.key == "fsa-best")
     tel = [r for r in p.rows("table1") if r.split == "telephone"]
@@ -61,16 +53,16 @@ def test_fsa_claim_on_stored_seeds(tmp_path):
     # the paper's five rivals; this project's other readings of Eq. 1 are not among them
     assert sorted(r.agent if r.agent != "fsaavn" else r.fusion for r in rivals) == ["avwan", "cmhm", "concat",
                                                                                      "em", "emul"]
-    _store(tmp_path, fsa, [0.80, 0.82, 0.84])
+    store_seeds(tmp_path, fsa, [0.80, 0.82, 0.84], others=0.1)
     for r in rivals:
-        _store(tmp_path, r, [0.40, 0.45, 0.50])
+        store_seeds(tmp_path, r, [0.40, 0.45, 0.50], others=0.1)
     srt = next(j for j in judge(p, claim, str(tmp_path)) if j.claimed.split == "telephone" and j.metric == "SRT")
     assert srt.verdict == "reproduced" and not srt.missing and len(srt.diffs) == 5
     assert srt.diffs[0].diff == pytest.approx(0.37)
     splt = next(j for j in judge(p, claim, str(tmp_path)) if j.claimed.split == "telephone" and j.metric == "SPLT")
     assert splt.verdict == "within noise"  # every seed 0.1: zero differences
     # one rival better than FSA: not reproduced; one rival short of seeds: open, intervals still shown
-    _store(tmp_path, rivals[0], [0.90, 0.92, 0.95])
+    store_seeds(tmp_path, rivals[0], [0.90, 0.92, 0.95], others=0.1)
     srt = next(j for j in judge(p, claim, str(tmp_path)) if j.claimed.split == "telephone" and j.metric == "SRT")
     assert srt.verdict == "not reproduced" and srt.diffs[0].outcome == "worse"
     (tmp_path / rivals[1].key / "eval-s2.json").unlink()
@@ -80,14 +72,14 @@ def test_fsa_claim_on_stored_seeds(tmp_path):
     assert claims_md(p, ["controls"], str(tmp_path)) == ""  # the controls claim nothing
     line = next(t for t in text.splitlines() if "Replica Telephone | SRT" in t)
     assert "| not reproduced |" in line and "SoundSpaces (Concat) -0.103" in line and "worse" in line
-    _store(tmp_path, rivals[0], [0.40, 0.45, 0.50])  # Concat behind again: the one short rival keeps it open
+    store_seeds(tmp_path, rivals[0], [0.40, 0.45, 0.50], others=0.1)  # Concat behind again: one short rival keeps it open
     srt = next(j for j in judge(p, claim, str(tmp_path)) if j.claimed.split == "telephone" and j.metric == "SRT")
     assert srt.verdict == "open"
     line = next(t for t in claims_md(p, ["table1"], str(tmp_path)).splitlines() if "Replica Telephone | SRT" in t)
     assert "open: 1 row(s) short of 3 seeds" in line
 
 
-def test_each_reading_of_eq1_is_judged_against_the_same_rivals(tmp_path):
+def test_each_reading_of_eq1_is_judged_against_the_same_rivals(tmp_path, store_seeds):
     p = protocols.get("cpu")
     claim = next(c for c in CLAIMS if c.key == "fsa-best-fsa2")
     tel = [r for r in p.rows("table1") if r.split == "telephone"]
@@ -96,8 +88,8 @@ def test_each_reading_of_eq1_is_judged_against_the_same_rivals(tmp_path):
     rivals = [r for r in tel if claim.rival(r)]
     assert rivals == [r for r in tel if next(c for c in CLAIMS if c.key == "fsa-best").rival(r)]
     assert {c.key for c in CLAIMS} >= {"fsa-best", "fsa-best-fsa2", "fsa-best-fsa-cat", "fsa-best-fsa4", "fsa-best-fsa8"}
-    _store(tmp_path, fsa2, [0.94, 0.985, 0.97])
-    _store(tmp_path, rivals[0], [0.835, 0.885, 0.835])  # Concat
+    store_seeds(tmp_path, fsa2, [0.94, 0.985, 0.97], others=0.1)
+    store_seeds(tmp_path, rivals[0], [0.835, 0.885, 0.835], others=0.1)  # Concat
     srt = next(j for j in judge(p, claim, str(tmp_path)) if j.claimed.split == "telephone" and j.metric == "SRT")
     d = srt.diffs[0]
     # Welch by hand: means 0.965 and 0.851667, variances 0.000525 and 0.000833 over 3 each.
@@ -119,15 +111,15 @@ def test_depth_claim_compares_modalities_within_each_fusion(tmp_path):
         assert {r.fusion for r in j.missing} == {j.claimed.fusion}
 
 
-def test_plot_table_draws_the_stored_rows_and_refuses_an_empty_column(tmp_path, experiment):
+def test_plot_table_draws_the_stored_rows_and_refuses_an_empty_column(tmp_path, experiment, store_seeds):
     import numpy as np
     from PIL import Image
 
     plot_table = experiment("plot_table")
     p = protocols.get("cpu")
     tel = [r for r in p.rows("table1") if r.split == "telephone"]
-    _store(tmp_path, tel[0], [0.70, 0.76, 0.80])
-    _store(tmp_path, tel[1], [0.85])
+    store_seeds(tmp_path, tel[0], [0.70, 0.76, 0.80], others=0.1)
+    store_seeds(tmp_path, tel[1], [0.85], others=0.1)
     out = tmp_path / "t1.png"
     argv = ["--protocol", "cpu", "--table", "table1", "--results", str(tmp_path), "--out", str(out)]
     assert plot_table.main(argv) == 0

@@ -1,31 +1,22 @@
 """The paper's Tables 1-3 as transcribed, which of them a row's setting names, and the tables beside them on
 hand-made seeds."""
 
-import json
 
 from fsaavn_jax import paper_reported
 from fsaavn_jax import protocol as protocols
-from fsaavn_jax.metrics import METRIC_NAMES
 from fsaavn_jax.protocol import Row
 
 
-def _store(results_dir, row, values):
-    """Seeds of ``row`` whose every metric is the seed's value."""
-    d = results_dir / row.key
-    d.mkdir(exist_ok=True)
-    for seed, v in enumerate(values):
-        metrics = {m: {"mean": v, "std": 0.0} for m in METRIC_NAMES}
-        (d / f"eval-s{seed}.json").write_text(json.dumps({"metrics": metrics, "trials": []}))
 
 
-def test_beside_md_sets_the_paper_beside_stored_seeds(tmp_path):
+def test_beside_md_sets_the_paper_beside_stored_seeds(tmp_path, store_seeds):
     p = protocols.get("cpu")
     tel = [r for r in p.rows("table1") if r.split == "telephone"]
     by = {(r.agent if r.waypoint else r.fusion): r for r in tel}
     # seeds whose order reverses the paper's FSA > Concat > EMul > EM > CMHM > AV-WaN in two places
     for name, v in {"fsa": 0.5, "concat": 0.6, "emul": 0.4, "em": 0.3, "cmhm": 0.2, "avwan": 0.1}.items():
-        _store(tmp_path, by[name], [v - 0.01, v, v + 0.01])
-    _store(tmp_path, by["fsa2"], [0.9, 0.9, 0.9])  # another reading: the paper has no such row
+        store_seeds(tmp_path, by[name], [v - 0.01, v, v + 0.01])
+    store_seeds(tmp_path, by["fsa2"], [0.9, 0.9, 0.9])  # another reading: the paper has no such row
     text = paper_reported.beside_md(p, str(tmp_path), "table1")
     lines = text.splitlines()
     fsa = next(t for t in lines if t.startswith("| FSAAVN (FSA) |"))
@@ -76,18 +67,18 @@ def test_a_rows_setting_names_one_paper_value():
     assert rf(Row("replica", "telephone"), "DTGT") is None
 
 
-def test_beside_md_of_tables_2_and_3_names_rows_by_input_and_encoder(tmp_path):
+def test_beside_md_of_tables_2_and_3_names_rows_by_input_and_encoder(tmp_path, store_seeds):
     p = protocols.get("cpu")
     t3 = p.rows("table3")
     for r, v in zip(t3, (0.8, 0.6, 0.7)):  # CNN, ViTScratch-V, Capsule-V: the paper's order is CNN > Capsule > ViT
-        _store(tmp_path, r, [v, v, v])
+        store_seeds(tmp_path, r, [v, v, v])
     text = paper_reported.beside_md(p, str(tmp_path), "table3")
     assert "| SoundSpaces (Concat), ViTScratch-V | 0.293 | 0.600 ± 0.000 |" in text
     assert ("- SRT, best first: paper CNN > Capsule-V > ViTScratch-V; here CNN > Capsule-V > ViTScratch-V "
             "(Kendall's tau +1.00 over 3 rows)") in text
     t2 = p.rows("table2")
     assert {(r.fusion, r.modality) for r in t2} >= {("fsa", "rgb"), ("concat", "blind")}
-    _store(tmp_path, next(r for r in t2 if (r.fusion, r.modality) == ("fsa", "rgb")), [0.3, 0.3])
+    store_seeds(tmp_path, next(r for r in t2 if (r.fusion, r.modality) == ("fsa", "rgb")), [0.3, 0.3])
     text = paper_reported.beside_md(p, str(tmp_path), "table2")
     assert "| FSAAVN (FSA), rgb | 0.530 | 0.300 ± 0.000 |" in text
     # Table 3's CNN row is Table 2's Concat depth row: two rows with seeds, in the paper's order

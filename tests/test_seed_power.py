@@ -1,7 +1,6 @@
 """Seeds a comparison needs: the t-test's power against textbook sample sizes and a simulation, its
 inverse, and the table over hand-made stored seeds."""
 
-import json
 import math
 
 import numpy as np
@@ -9,7 +8,6 @@ import pytest
 from scipy import stats
 
 from fsaavn_jax import protocol as protocols
-from fsaavn_jax.metrics import METRIC_NAMES
 from fsaavn_jax.seed_power import detectable, pooled_sd, power, seeds_md, seeds_needed
 
 
@@ -55,15 +53,9 @@ def test_pooled_sd_by_hand():
     assert math.isnan(pooled_sd([0.5], [0.1, 0.2]))
 
 
-def _store(results_dir, row, values):
-    d = results_dir / row.key
-    d.mkdir(exist_ok=True)
-    for seed, v in enumerate(values):
-        metrics = {m: {"mean": v, "std": 0.0} for m in METRIC_NAMES}
-        (d / f"eval-s{seed}.json").write_text(json.dumps({"metrics": metrics, "trials": []}))
 
 
-def test_seeds_table_on_stored_seeds(tmp_path):
+def test_seeds_table_on_stored_seeds(tmp_path, store_seeds):
     p = protocols.get("cpu")
     assert "no claimed row and rival have 2 seeds" in seeds_md(p, ["table1"], str(tmp_path))
     assert seeds_md(p, ["controls"], str(tmp_path)) == ""  # no claim there: no section at all
@@ -71,9 +63,9 @@ def test_seeds_table_on_stored_seeds(tmp_path):
     fsa = next(r for r in unheard if r.agent == "fsaavn" and r.fusion == "fsa")
     concat = next(r for r in unheard if r.agent == "fsaavn" and r.fusion == "concat")
     emul = next(r for r in unheard if r.agent == "fsaavn" and r.fusion == "emul")
-    _store(tmp_path, fsa, [0.20, 0.25, 0.30])
-    _store(tmp_path, concat, [0.10, 0.15, 0.20])
-    _store(tmp_path, emul, [0.3])  # one seed: no deviation, no line
+    store_seeds(tmp_path, fsa, [0.20, 0.25, 0.30])
+    store_seeds(tmp_path, concat, [0.10, 0.15, 0.20])
+    store_seeds(tmp_path, emul, [0.3])  # one seed: no deviation, no line
     lines = [t for t in seeds_md(p, ["table1"], str(tmp_path)).splitlines() if "| SRT |" in t]
     assert len(lines) == 1
     cells = [c.strip() for c in lines[0].split("|")[1:-1]]
