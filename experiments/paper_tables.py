@@ -63,7 +63,7 @@ from fsaavn_jax.claims import claims_md
 from fsaavn_jax.cli_errors import ErrorParser, run_cli
 from fsaavn_jax.machine import cpu_description
 from fsaavn_jax.paper_reported import beside_md
-from fsaavn_jax.results import eval_files, is_complete, row_dir, write_tables
+from fsaavn_jax.results import eval_files, is_complete, row_dir, walls_md, write_tables
 from fsaavn_jax.seed_power import seeds_md
 
 
@@ -528,7 +528,8 @@ def main(argv=None) -> int:
     # not drop the controls (or Tables 2-3) that earlier sittings stored.
     print(write_tables(proto, every, results_dir, [*(beside_md(proto, results_dir, t) for t in every),
                                                    claims_md(proto, every, results_dir),
-                                                   seeds_md(proto, every, results_dir)]))
+                                                   seeds_md(proto, every, results_dir),
+                                                   walls_md(proto, every, results_dir)]))
     return code
 
 

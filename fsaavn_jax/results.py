@@ -189,6 +189,47 @@ def has_metrics(protocol: Protocol, table: str, results_dir: str, metrics: Seque
     return any(set(metrics) <= set(row_values(results_dir, r)) for r in protocol.rows(table))
 
 
+def walls_md(protocol: Protocol, tables: Sequence[str], results_dir: str) -> str:
+    """Wall-clock per row, from each stored row.json's ``walls`` (what ``experiments/paper_tables.py``
+    measured around each seed's training and evaluation): a line per row of ``tables`` with stored
+    results, the hours of training of each seed as stored, marked where the seed was resumed part-way
+    (then the figure covers only the part after resuming), the median evaluation minutes, and the CPUs
+    recorded; "not recorded" for row.json files older than per-seed walls. "" where no row has a row.json."""
+    lines = []
+    seen = set()
+    for t in tables:
+        for r in protocol.rows(t):
+            path = os.path.join(row_dir(results_dir, r), "row.json")
+            if r.key in seen or not os.path.exists(path):
+                continue
+            seen.add(r.key)
+            walls = _read_json(path).get("walls", {})
+            column = column_label(r.env, r.split)
+            if not walls:  # row.json files written before per-seed walls
+                lines.append(f"| {r.label} | {column} | not recorded | not recorded | | |")
+                continue
+            train = []
+            for part, w in sorted(walls.items()):
+                h = f"{w['train_s'] / 3600:.2f}"
+                resumed = w.get("resumed_from", 0.0) or 0.0
+                train.append(f"{h} (from {resumed:.0%})" if resumed > 0 else h)
+            evals = float(np.median([w["eval_s"] for w in walls.values()])) / 60
+            cpus = sorted({w["cpu"] for w in walls.values() if w.get("cpu")})
+            what = "all seeds in one program" if set(walls) == {"all"} else f"{len(walls)} seed(s)"
+            lines.append(f"| {r.label} | {column} | {what} | {', '.join(train)} | {evals:.1f} | "
+                         f"{'; '.join(cpus) if cpus else 'not recorded'} |")
+    if not lines:
+        return ""
+    return "\n".join([
+        f"**Wall-clock per row** ({protocol.name} protocol, from each row.json): hours of training per seed as "
+        "stored (\"from k %\": resumed from a checkpoint k % of the way, the figure covers the rest), median minutes "
+        "of evaluation per seed, and the CPUs recorded (one process per core unless the CPU says otherwise; "
+        "docs/results-log.md says what else ran beside each).", "",
+        "| row | column | trained as | training h per seed | evaluation min (median) | CPU |",
+        "|---|---|---|---|---:|---|",
+        *lines])
+
+
 def write_tables(protocol: Protocol, tables: Sequence[str], results_dir: str, sections: Sequence[str] = ()) -> str:
     """Write ``results_dir/tables.md`` with every table (SPLT, SSPLT, SRT; then every metric of the
     controls, CMHM's DSPL and DSNA included; and DSPL and DSNA of each other table that has them),

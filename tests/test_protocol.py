@@ -17,7 +17,7 @@ import pytest
 from fsaavn_jax import protocol as protocols
 from fsaavn_jax.metrics import METRIC_NAMES
 from fsaavn_jax.protocol import Row
-from fsaavn_jax.results import fmt_cell, is_complete, mean_ci, row_values, table_md, table_tex
+from fsaavn_jax.results import fmt_cell, is_complete, mean_ci, row_values, table_md, table_tex, walls_md
 from fsaavn_jax.runs import resolve
 from fsaavn_jax.train import parse_args
 
@@ -184,6 +184,25 @@ def test_table_cells_from_stored_evaluations(tmp_path):
     (d / "eval-s3.json").write_text("{not json")
     with pytest.raises(ValueError, match="eval-s3.json is not valid JSON"):
         row_values(str(tmp_path), row)
+
+
+def test_walls_per_row_from_row_json(tmp_path):
+    p = protocols.get("cpu")
+    fsa = next(r for r in p.rows("table1") if r.split == "telephone" and r.fusion == "fsa")
+    concat = next(r for r in p.rows("table1") if r.split == "telephone" and r.fusion == "concat")
+    cpu = "AMD EPYC (family 26 model 2, avx512_bf16, 1 of 2 CPUs)"
+    walls = {"0": {"train_s": 1800.0, "eval_s": 60.0, "cpu": cpu, "resumed_from": 0.0},
+             "1": {"train_s": 720.0, "eval_s": 180.0, "cpu": cpu, "resumed_from": 0.6},
+             "2": {"train_s": 3600.0, "eval_s": 120.0}}  # an older part: no CPU recorded
+    for row, info in ((fsa, {"walls": walls}), (concat, {"train_wall_s": 16.0})):
+        (tmp_path / row.key).mkdir()
+        (tmp_path / row.key / "row.json").write_text(json.dumps(info))
+    text = walls_md(p, ["table1", "controls"], str(tmp_path))
+    line = next(t for t in text.splitlines() if t.startswith(f"| {fsa.label} |"))
+    assert line == (f"| {fsa.label} | Replica Telephone | 3 seed(s) | 0.50, 0.20 (from 60%), 1.00 | 2.0 | {cpu} |")
+    assert f"| {concat.label} | Replica Telephone | not recorded | not recorded | | |" in text
+    assert sum(t.startswith("| ") for t in text.splitlines()) == 3  # header + the two stored rows, once each
+    assert walls_md(p, ["table1"], str(tmp_path / "nothing")) == ""
 
 
 def test_uniform_policy_run_has_exactly_uniform_actions(tmp_path):
