@@ -56,9 +56,7 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    labels = [r.label.replace(", trained on audio tables", "") for r, _ in stored]
-    if args.table != "table2":  # every row there is depth; Table 2 compares the inputs
-        labels = [label.replace(", depth", "") for label in labels]
+    labels = [r.table_label(args.table) for r, _ in stored]
     fig, axes = plt.subplots(1, len(args.metrics), figsize=(3.2 * len(args.metrics) + 1.5, 0.45 * len(stored) + 1.4),
                              sharey=True, squeeze=False)
     for ax, m in zip(axes[0], args.metrics):

@@ -69,7 +69,7 @@ def _fsa_best(fusion: str, text: str) -> Claim:
     return Claim("fsa-best" if fusion == "fsa" else f"fsa-best-{fusion}", text, "table1",
                  claimed=lambda r: r.agent == "fsaavn" and r.fusion == fusion,
                  rival=lambda r: r.agent != "fsaavn" or r.fusion in PAPER_TABLE1_FUSIONS,
-                 group=lambda r: (r.env, r.split), name=lambda r: r.label.split(",")[0])
+                 group=lambda r: (r.env, r.split), name=lambda r: r.method)
 
 
 CLAIMS = (

@@ -102,21 +102,13 @@ def reported_for(row: Row, metric: str) -> float | None:
     return None
 
 
-def _method(row: Row) -> str:
-    """A row's method in short: "FSA", "Concat", "AV-WaN"."""
-    name = row.label.split(",")[0]
-    return name[name.index("(") + 1: name.rindex(")")] if "(" in name else name
-
-
-def _names(row: Row, table: str) -> tuple[str, str]:
-    """(the row's name in the table, its name in the order lines): what tells it from the table's other rows."""
-    method = row.label.split(",")[0]
+def _short(row: Row, table: str) -> str:
+    """A row's name in the order lines: "FSA", "AV-WaN"; "Concat rgb" in Table 2; "Capsule-V" in Table 3."""
+    name = row.method
+    method = name[name.index("(") + 1: name.rindex(")")] if "(" in name else name
     if table == "table2":
-        return f"{method}, {row.modality}", f"{_method(row)} {row.modality}"
-    if table == "table3":
-        encoder = row.label.split(", ")[1] if row.encoder != "cnn" else "CNN"
-        return f"{method}, {encoder}", encoder
-    return method, _method(row)
+        return f"{method} {row.modality}"
+    return row.table_label(table).split(", ")[1] if table == "table3" else method
 
 
 def beside_md(protocol: Protocol, results_dir: str, table: str) -> str:
@@ -144,7 +136,7 @@ def beside_md(protocol: Protocol, results_dir: str, table: str) -> str:
                   "|---|" + "---:|" * (2 * len(METRICS) + 1)]
         for r in col:
             cells = [f"{reported_for(r, m):.3f} | {fmt_cell(values[r].get(m, []))}" for m in METRICS]
-            lines.append(f"| {_names(r, table)[0]} | " + " | ".join(cells) + f" | {seed_count(values[r])} |")
+            lines.append(f"| {r.table_label(table)} | " + " | ".join(cells) + f" | {seed_count(values[r])} |")
         lines.append("")
         seeded = [r for r in col if seed_count(values[r])]
         for m in METRICS:
@@ -152,7 +144,7 @@ def beside_md(protocol: Protocol, results_dir: str, table: str) -> str:
                 break
             paper = [reported_for(r, m) for r in seeded]
             here = [mean_ci(values[r][m])[0] for r in seeded]
-            order = lambda v: " > ".join(_names(r, table)[1]  # noqa: E731
+            order = lambda v: " > ".join(_short(r, table)  # noqa: E731
                                          for _, r in sorted(zip(v, seeded), key=lambda p: -p[0]))
             tau = stats.kendalltau(paper, here).statistic
             lines.append(f"- {m}, best first: paper {order(paper)}; here {order(here)} (Kendall's tau {tau:+.2f} "

@@ -84,15 +84,21 @@ class Row:
         return self.agent != "fsaavn"
 
     @property
-    def label(self) -> str:
+    def method(self) -> str:
+        """The method's name: "FSAAVN (FSA, 2 modality tokens)", "SoundSpaces (Concat)", "AV-WaN"."""
         if self.random:
             return "uniform random policy"
         if self.agent != "fsaavn":
             from fsaavn_jax.agents import METHOD_NAMES
 
-            what = METHOD_NAMES[self.agent]
-        else:
-            what = _FUSION_LABEL.get(self.fusion, self.fusion)
+            return METHOD_NAMES[self.agent]
+        return _FUSION_LABEL.get(self.fusion, self.fusion)
+
+    @property
+    def label(self) -> str:
+        if self.random:
+            return self.method
+        what = self.method
         if self.encoder != "cnn":
             what += f", {_ENCODER_LABEL.get(self.encoder, self.encoder)}"
         what += f", {self.modality}"
@@ -101,6 +107,21 @@ class Row:
         if self.audio == "table":
             what += ", trained on audio tables"
         return what
+
+    def table_label(self, table: str) -> str:
+        """The label without what every row of ``table`` shares, for a figure's or a side-by-side table's
+        rows: the method in Table 1, the method and input in Table 2, the method and encoder in Table 3
+        ("CNN" named), and in the controls what sets the row apart; never the audio source."""
+        if self.random:
+            return self.label
+        method = self.method
+        if table == "table2":
+            return f"{method}, {self.modality}"
+        if table == "table3":
+            return f"{method}, {_ENCODER_LABEL.get(self.encoder, self.encoder)}"
+        if table == "controls":
+            return self.label.replace(", trained on audio tables", "").replace(", depth", "")
+        return method
 
     def train_flags(self) -> dict[str, Any]:
         """The TrainConfig fields this row sets (the protocol sets the schedule)."""

@@ -186,6 +186,19 @@ def test_table_cells_from_stored_evaluations(tmp_path):
         row_values(str(tmp_path), row)
 
 
+def test_table_label_keeps_what_tells_the_rows_of_a_table_apart():
+    p = protocols.get("cpu")
+    for table in protocols.TABLES:
+        tel = [r for r in p.rows(table) if r.split == "telephone"]
+        labels = [r.table_label(table) for r in tel]
+        assert len(set(labels)) == len(labels), table  # still one per row
+        assert not any("audio tables" in x for x in labels)
+    assert Row("replica", "telephone", fusion="concat", audio="table").table_label("table3") == "SoundSpaces (Concat), CNN"
+    assert Row("replica", "telephone", fusion="fsa", modality="rgbd").table_label("table2") == "FSAAVN (FSA), rgbd"
+    assert Row("replica", "telephone", hearing="deaf").table_label("controls") == "FSAAVN (FSA), audio zeroed (vision only)"
+    assert Row("replica", "telephone", agent="avwan").table_label("table1") == "AV-WaN"
+
+
 def test_walls_per_row_from_row_json(tmp_path):
     p = protocols.get("cpu")
     fsa = next(r for r in p.rows("table1") if r.split == "telephone" and r.fusion == "fsa")
