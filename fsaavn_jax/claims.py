@@ -204,7 +204,7 @@ def claims_md(protocol: Protocol, tables: Sequence[str], results_dir: str) -> st
         for j in judge(protocol, claim, results_dir):
             column = column_label(j.claimed.env, j.claimed.split)
             if claim.table == "table2":
-                column += f", {j.claimed.label.split(',')[0]}"
+                column += f", {j.claimed.method}"
             against = "; ".join(_fmt_diff(claim, d) for d in j.diffs) or "no rival has results yet"
             status = j.verdict if j.verdict != "open" else f"open: {len(j.missing)} row(s) short of {protocol.seeds} seeds"
             lines.append(f"| {claim.text} | {column} | {j.metric} | {status} | {against} |")
