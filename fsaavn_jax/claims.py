@@ -63,6 +63,12 @@ class Claim:
     group: Callable[[Row], tuple]
     name: Callable[[Row], str]
 
+    def column(self, row: Row) -> str:
+        """The group of ``row`` as the results page names it: its column (family and sound split), and
+        in Table 2, whose groups are per fusion, the fusion too."""
+        column = column_label(row.env, row.split)
+        return f"{column}, {row.method}" if self.table == "table2" else column
+
 
 def _fsa_best(fusion: str, text: str) -> Claim:
     """Table 1's claim with Eq. 1 read as ``fusion``, against the paper's five rivals."""
@@ -202,9 +208,7 @@ def claims_md(protocol: Protocol, tables: Sequence[str], results_dir: str) -> st
              "| claim | column | metric | verdict | claimed row minus rival |", "|---|---|---|---|---|"]
     for claim in claims:
         for j in judge(protocol, claim, results_dir):
-            column = column_label(j.claimed.env, j.claimed.split)
-            if claim.table == "table2":
-                column += f", {j.claimed.method}"
+            column = claim.column(j.claimed)
             against = "; ".join(_fmt_diff(claim, d) for d in j.diffs) or "no rival has results yet"
             status = j.verdict if j.verdict != "open" else f"open: {len(j.missing)} row(s) short of {protocol.seeds} seeds"
             lines.append(f"| {claim.text} | {column} | {j.metric} | {status} | {against} |")

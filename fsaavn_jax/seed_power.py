@@ -33,7 +33,7 @@ from scipy import optimize, stats
 from fsaavn_jax import paper_reported
 from fsaavn_jax.claims import CLAIMS, Claim, judge
 from fsaavn_jax.protocol import Protocol, Row
-from fsaavn_jax.results import LEVEL, column_label
+from fsaavn_jax.results import LEVEL
 
 TARGET_POWER = 0.8  # the usual planning figure: a real difference found 4 times in 5
 MOST_SEEDS = 1000  # seeds_needed gives up above this (None: effectively not resolvable)
@@ -158,7 +158,7 @@ def seeds_md(protocol: Protocol, tables: Sequence[str], results_dir: str) -> str
              f"| found at {protocol.seeds} seeds | seeds for it | paper's difference | seeds for the paper's |",
              "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|"]
     for p in plans(protocol, tables, results_dir):
-        column = column_label(p.claimed.env, p.claimed.split)
+        column = p.claim.column(p.claimed)
         paper = "–" if p.paper_diff is None else f"{p.paper_diff:+.3f}"
         paper_n = "–" if p.paper_diff is None else _seeds(p.seeds_for_paper)
         lines.append(f"| {p.claim.text} | {column} | {p.metric} | {p.claim.name(p.claimed)} vs {p.claim.name(p.rival)} "

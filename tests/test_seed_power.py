@@ -75,3 +75,19 @@ def test_seeds_table_on_stored_seeds(tmp_path, store_seeds):
     assert cells[8] == str(seeds_needed(0.1, sd))
     assert float(cells[9]) == pytest.approx(0.358 - 0.317)  # the paper's unheard SRT, FSA minus Concat
     assert cells[10] == str(seeds_needed(0.358 - 0.317, sd))
+
+
+def test_table2_plans_name_their_fusion_as_the_claims_do(tmp_path, store_seeds):
+    # Table 2 is judged per fusion: without the fusion named, FSA's and Concat's "depth vs rgb" lines
+    # would read the same. The seed plan names each group as the claims table does (Claim.column).
+    from fsaavn_jax.claims import claims_md
+
+    p = protocols.get("cpu")
+    for r in p.rows("table2"):
+        if r.modality in ("depth", "rgb") and r.fusion in ("fsa", "concat"):
+            store_seeds(tmp_path, r, [0.2, 0.3, 0.4] if r.modality == "depth" else [0.1, 0.2, 0.3])
+    columns = {c.strip() for t in seeds_md(p, ["table2"], str(tmp_path)).splitlines()
+               if "| SRT |" in t for c in t.split("|")[2:3]}
+    assert columns == {"Replica Telephone, FSAAVN (FSA)", "Replica Telephone, SoundSpaces (Concat)"}
+    judged = {t.split("|")[2].strip() for t in claims_md(p, ["table2"], str(tmp_path)).splitlines() if "| SRT |" in t}
+    assert judged == columns
